@@ -1,0 +1,173 @@
+"""Attenuation laws: estimate + mission reference -> the GUIDED target (position, velocity, acceleration).
+
+- ``OffLaw``: the mission reference unchanged.
+- ``PaperLaw``: the paper's disturbance estimate d_est = z_p_hat - (z_d - l_b) fed into the z setpoint with gain
+  gamma (Table 2: 0.2): z_sp = z_d - gamma d_est.
+- ``ImprovedLaw``: the project's law (docs/estimation.md). The payload is a flat output of the vertical
+  dynamics: the UAV height that puts the payload on its static hanging path z_d - l_b - delta, with the estimated
+  gust share beta F on the payload, is z_d + (m_p z_d'' - beta F) / k_p. The law commands that height with its
+  velocity and acceleration, adds active damping of the payload's estimated deviation through the same channel,
+  and feeds the estimated spring and gust forces forward in the acceleration target, which reaches the thrust
+  directly (U1 = m~ (a_target + g + ...)), so the UAV's slow height loop never has to react to them.
+
+Every correction goes through ``CorrectionLimiter`` (magnitude and rate limits in m, m/s, m/s^2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+from companion.estimators import Estimate
+from companion.model import LawParams, NominalModel
+from sitl.autopilot import CommandFilter
+from sitl.reference import RefSample
+from sitl.telemetry import Target
+
+
+class ReferenceFn(Protocol):
+    def sample(self, t_s: float) -> RefSample: ...
+
+
+class Law(Protocol):
+    name: str
+
+    def target(self, t_s: float, ref: RefSample, est: Estimate | None) -> Target: ...
+
+
+def _clip(v: float, lim: float) -> float:
+    return -lim if v < -lim else lim if v > lim else v
+
+
+@dataclass(slots=True)
+class CorrectionLimiter:
+    """Bounds a vertical correction (dz m, dvz m/s, daz m/s^2) and how fast each may change."""
+
+    p: LawParams
+    dz: float = 0.0
+    dvz: float = 0.0
+    daz: float = 0.0
+    t_s: float = -math.inf
+
+    def __call__(self, t_s: float, dz: float, dvz: float, daz: float) -> tuple[float, float, float]:
+        p = self.p
+        dz, dvz, daz = _clip(dz, p.max_dz_m), _clip(dvz, p.max_dvz_m_s), _clip(daz, p.max_daz_m_s2)
+        dt = t_s - self.t_s
+        if math.isfinite(dt) and dt > 0.0:
+            dz = self.dz + _clip(dz - self.dz, p.max_dz_rate_m_s * dt)
+            dvz = self.dvz + _clip(dvz - self.dvz, p.max_dvz_rate_m_s2 * dt)
+            daz = self.daz + _clip(daz - self.daz, p.max_daz_rate_m_s3 * dt)
+        elif math.isfinite(dt):  # repeated time: no change allowed
+            dz, dvz, daz = self.dz, self.dvz, self.daz
+        self.dz, self.dvz, self.daz, self.t_s = dz, dvz, daz, t_s
+        return dz, dvz, daz
+
+
+def _with_vertical(ref: RefSample, dz: float, dvz: float, daz: float) -> Target:
+    (x, y, z), (vx, vy, vz), (ax, ay, az) = ref.pos, ref.vel, ref.acc
+    return Target((x, y, z + dz), (vx, vy, vz + dvz), (ax, ay, az + daz), ref.yaw_rad, ref.yaw_rate_rad_s)
+
+
+class OffLaw:
+    """No attenuation: the mission reference as the target."""
+
+    name = "off"
+
+    def __init__(self) -> None:
+        self.last_correction_m = 0.0
+
+    def target(self, t_s: float, ref: RefSample, est: Estimate | None) -> Target:
+        return _with_vertical(ref, 0.0, 0.0, 0.0)
+
+
+class PaperLaw:
+    """The paper's DE: z_sp = z_d - gamma (z_p_hat - (z_d - l_b)); velocity and acceleration untouched."""
+
+    name = "paper"
+
+    def __init__(self, model: NominalModel, p: LawParams) -> None:
+        self.model = model
+        self.gamma = p.gamma
+        self.limit = CorrectionLimiter(p)
+        self.d_est_m = 0.0
+        self.last_correction_m = 0.0
+
+    def target(self, t_s: float, ref: RefSample, est: Estimate | None) -> Target:
+        dz = 0.0
+        if est is not None and est.valid:
+            self.d_est_m = est.zp_m - (ref.pos[2] - self.model.rest_length_m)
+            dz = -self.gamma * self.d_est_m
+        dz, _, _ = self.limit(t_s, dz, 0.0, 0.0)
+        self.last_correction_m = dz
+        return _with_vertical(ref, dz, 0.0, 0.0)
+
+
+class ImprovedLaw:
+    """Flatness feed-forward of the payload path + active damping + force feed-forward (module docstring)."""
+
+    name = "improved"
+
+    def __init__(self, model: NominalModel, p: LawParams, reference: ReferenceFn) -> None:
+        self.m = model
+        self.p = p
+        self.reference = reference
+        self.limit = CorrectionLimiter(p)
+        self.force = CommandFilter(p.force_filter_omega_rad_s, 1.0)
+        self.c_active = 2.0 * p.damping_ratio * math.sqrt(model.stiffness_n_m * model.payload_mass_kg)
+        self.t_s = -math.inf
+        self.d_est_m = 0.0
+        self.last_correction_m = 0.0
+
+    def _ref_derivatives(self, t_s: float, acc_z: float) -> tuple[float, float]:
+        """Jerk (m/s^3) and snap (m/s^4) of the reference height by central differences of its acceleration."""
+        h = self.p.ref_diff_step_s
+        a_plus = self.reference.sample(t_s + h).acc[2]
+        a_minus = self.reference.sample(max(0.0, t_s - h)).acc[2] if t_s >= h else acc_z
+        return (a_plus - a_minus) / (2.0 * h), (a_plus - 2.0 * acc_z + a_minus) / (h * h)
+
+    def target(self, t_s: float, ref: RefSample, est: Estimate | None) -> Target:
+        if est is None or not est.valid:
+            return _with_vertical(ref, *self.limit(t_s, 0.0, 0.0, 0.0))
+        m = self.m
+        k, mp, g, beta = m.stiffness_n_m, m.payload_mass_kg, m.g_m_s2, m.drag_ratio
+        dt = t_s - self.t_s if math.isfinite(self.t_s) else 0.0
+        if dt <= 0.0 and not math.isfinite(self.t_s):
+            self.force.reset(est.gust_force_n)
+        self.t_s = t_s
+        f, df, ddf = (
+            self.force.update(est.gust_force_n, dt) if dt > 0.0 else (self.force.x, self.force.dx, 0.0)
+        )
+        azd, vzd = ref.acc[2], ref.vel[2]
+        jerk, snap = self._ref_derivatives(t_s, azd)
+        kd_u, kd_p = m.drag_k
+        # forces other than thrust, spring and weight: the estimated gust and the still-air drag
+        f_uav = f - kd_u * est.vz_m_s * abs(est.vz_m_s)
+        f_pay = beta * f - kd_p * vzd * abs(vzd)
+        df_pay = beta * df - 2.0 * kd_p * abs(vzd) * azd
+        # flatness: the UAV height that holds the payload on z_d - l_b - delta against the forces on it
+        dz = (mp * azd - f_pay) / k
+        dvz = (mp * jerk - df_pay) / k
+        daz = (mp * snap - beta * ddf) / k
+        # active damping of the estimated deviation, through the UAV's height
+        xi_d = est.vzp_m_s - vzd
+        xi_dd = (est.spring_force_n + f_pay) / mp - g - azd
+        xi_ddd = (k * (est.vz_m_s - est.vzp_m_s) + df_pay) / mp - jerk
+        gain = self.c_active / k
+        dz -= gain * xi_d
+        dvz -= gain * xi_dd
+        daz -= gain * xi_ddd
+        # force feed-forward: the thrust carries the spring force and cancels the other forces on the UAV
+        a_uav = azd + daz
+        daz += (est.spring_force_n - f_uav - mp * (g + a_uav)) / m.total_mass_kg
+        # the companion's own stiff height loop on the UAV's deviation from the target it commands, at the
+        # frame rate, through the acceleration (the autopilot's loop with Table 2 gains is slow)
+        w = self.p.track_omega_rad_s
+        if w > 0.0:
+            e_z = est.z_m - (ref.pos[2] + dz)
+            e_v = est.vz_m_s - (vzd + dvz)
+            daz -= w * w * e_z + 2.0 * self.p.track_zeta * w * e_v
+        dz, dvz, daz = self.limit(t_s, dz, dvz, daz)
+        self.d_est_m = est.zp_m - (ref.pos[2] - m.rest_length_m)
+        self.last_correction_m = dz
+        return _with_vertical(ref, dz, dvz, daz)

@@ -1,0 +1,159 @@
+"""The companion's own model of the vehicle and payload: its configuration, never the plant's truth.
+
+Loaded from TOML (``companion/configs/*.toml``); a mismatch with the simulated plant is the normal case.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from sitl.tomlconfig import ScenarioError, build_dataclass, merge_tables
+
+CONFIG_PACKAGE = "companion.configs"
+
+
+@dataclass(frozen=True)
+class NominalModel:
+    """Nominal vertical dynamics of UAV + payload as the companion believes them (SI units)."""
+
+    uav_mass_kg: float = 2.2
+    payload_mass_kg: float = 0.44
+    stiffness_n_m: float = 15.0
+    damping_n_s_m: float = 0.0
+    rest_length_m: float = 0.20
+    g_m_s2: float = 9.81
+    air_density_kg_m3: float = 1.225
+    uav_drag_cd_area_m2: float = 0.24
+    """Cd * A of the UAV against vertical air motion."""
+    payload_drag_cd_area_m2: float = 0.0236
+    """Cd * A of the payload; their ratio splits an estimated gust force between the bodies."""
+    thrust_max_n: float = 60.0
+    """Full-scale thrust that ATTITUDE_TARGET's normalised thrust refers to."""
+
+    @property
+    def total_mass_kg(self) -> float:
+        return self.uav_mass_kg + self.payload_mass_kg
+
+    @property
+    def sag_m(self) -> float:
+        return self.payload_mass_kg * self.g_m_s2 / self.stiffness_n_m
+
+    @property
+    def drag_ratio(self) -> float:
+        """beta = (Cd A)_payload / (Cd A)_UAV: the payload's share of a vertical gust force."""
+        return self.payload_drag_cd_area_m2 / self.uav_drag_cd_area_m2
+
+    @property
+    def drag_k(self) -> tuple[float, float]:
+        """k (N s^2/m^2) of the UAV's and the payload's vertical drag, F = -k v |v| in still air."""
+        half_rho = 0.5 * self.air_density_kg_m3
+        return half_rho * self.uav_drag_cd_area_m2, half_rho * self.payload_drag_cd_area_m2
+
+    def scaled(self, mass: float = 1.0, stiffness: float = 1.0) -> NominalModel:
+        """The model with its payload mass and stiffness multiplied (for mismatch studies)."""
+        return dataclasses.replace(
+            self, payload_mass_kg=self.payload_mass_kg * mass, stiffness_n_m=self.stiffness_n_m * stiffness
+        )
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    """The paper's reduced-dimension observer; gain by LQR duality, dual weights Q = diag(q_vel, q_pos), R."""
+
+    q_vel: float = 1.0
+    """Weight on the payload-velocity direction of the dual system (the one A12 sees)."""
+    q_pos: float = 0.0
+    r: float = 1e-4
+    """Sets the bandwidth: 1e-4 puts the poles at about -18 +/- 19j rad/s for case 1."""
+
+
+@dataclass(frozen=True)
+class KalmanParams:
+    """Kalman filter on [z, vz, z_p, vz_p, F_gust]: noise the filter assumes (1-sigma, SI units)."""
+
+    pos_std_m: float = 0.02
+    vel_std_m_s: float = 0.03
+    accel_std_m_s2: float = 0.10
+    uav_accel_psd: float = 0.05
+    """Unmodelled UAV acceleration, white, (m/s^2)^2 / Hz."""
+    payload_accel_psd: float = 0.5
+    """Unmodelled payload acceleration (its own gust share is modelled), (m/s^2)^2 / Hz."""
+    gust_force_psd: float = 20000.0
+    """Driving intensity of the gust force on the UAV, N^2 / s."""
+    gust_force_tau_s: float = 0.0
+    """Correlation time of the gust force (first-order Gauss-Markov); 0 = random walk."""
+    gust_force_omega_rad_s: float = 0.0
+    """> 0: the gust force is a second-order (critically damped) process of this bandwidth instead, so the
+    filter expects little gust power at the payload's spring frequency; gust_force_psd then drives its rate."""
+    init_payload_std_m: float = 0.3
+    innovation_gate: float = 50.0
+    """Normalised innovation squared above which a measurement set is counted as an outlier."""
+
+
+@dataclass(frozen=True)
+class LawParams:
+    """Attenuation laws and the limits on their correction (m, m/s, m/s^2) and its rate (per second)."""
+
+    gamma: float = 0.2
+    """The paper's DE gain on the z setpoint (Table 2)."""
+    damping_ratio: float = 0.7
+    """Active damping the improved law gives the payload's spring mode."""
+    track_omega_rad_s: float = 8.0
+    """Bandwidth of the companion's own height-tracking loop in the acceleration target (0 = none)."""
+    track_zeta: float = 0.7
+    force_filter_omega_rad_s: float = 15.0
+    """Bandwidth of the filter that gives the gust-force estimate its derivatives."""
+    ref_diff_step_s: float = 0.02
+    """Step of the central differences that give the reference's jerk and snap."""
+    max_dz_m: float = 0.5
+    max_dvz_m_s: float = 1.5
+    max_daz_m_s2: float = 5.0
+    max_dz_rate_m_s: float = 2.0
+    max_dvz_rate_m_s2: float = 20.0
+    max_daz_rate_m_s3: float = 400.0
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    name: str = "default"
+    model: NominalModel = field(default_factory=NominalModel)
+    observer: ObserverParams = field(default_factory=ObserverParams)
+    kalman: KalmanParams = field(default_factory=KalmanParams)
+    law: LawParams = field(default_factory=LawParams)
+
+
+def load_config(
+    name_or_path: str = "default", sensors: str | None = None, overrides: dict[str, Any] | None = None
+) -> CompanionConfig:
+    """A companion configuration by package name (``case1``) or TOML path; ``extends`` inherits another.
+
+    ``sensors`` layers ``sensors_<profile>.toml`` on top: what the companion assumes about the noise of the
+    autopilot it is connected to (the companion's belief, not the SITL's setting).
+    """
+
+    def read(n: str) -> tuple[dict[str, Any], str]:
+        p = Path(n)
+        if p.suffix == ".toml" and p.exists():
+            return tomllib.loads(p.read_text()), str(p)
+        res = resources.files(CONFIG_PACKAGE).joinpath(f"{n}.toml")
+        if not res.is_file():
+            avail = sorted(
+                q.name[:-5] for q in resources.files(CONFIG_PACKAGE).iterdir() if q.name.endswith(".toml")
+            )
+            raise ScenarioError(f"no companion config named {n!r}; available: {', '.join(avail)}")
+        return tomllib.loads(res.read_text()), f"companion/configs/{n}.toml"
+
+    data, where = read(name_or_path)
+    while "extends" in data:
+        parent, _ = read(data.pop("extends"))
+        data = merge_tables(parent, data)
+    if sensors:
+        data = merge_tables(data, read(f"sensors_{sensors}")[0])
+    if overrides:
+        data = merge_tables(data, overrides)
+    return build_dataclass(CompanionConfig, data, where)

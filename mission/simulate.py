@@ -1,0 +1,116 @@
+"""In-process experiments: the closed loop (plant, autopilot, sensors, estimator, law) over seeds and laws.
+
+``run_one`` is one flight; ``run_many`` spreads flights over the machine's cores. Results are plain dicts in the
+JSON shape other tools read (``docs/reproduction.md``); scoring is ``mission.metrics``, from truth only.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.model import load_config
+from companion.pipeline import CompanionPipeline
+from mission.metrics import metrics_from_log
+from mission.waypoints import load_mission
+from sitl.params import load_scenario
+from sitl.sim import run
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One in-process flight. ``companion_config`` defaults to the scenario's name (or ``default``)."""
+
+    scenario: str
+    law: str
+    seed: int
+    mission: str | None = None
+    sensors: str | None = None
+    companion_config: str | None = None
+    estimator: str | None = None
+    model_mass_scale: float = 1.0
+    model_stiffness_scale: float = 1.0
+    initial_zp_offset_m: float = 0.0
+    keep_log: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """Companion configuration overrides (tables as in the TOML files)."""
+
+
+def companion_config_name(scenario: str) -> str:
+    from importlib import resources
+
+    name = os.path.basename(scenario).removesuffix(".toml")
+    return name if resources.files("companion.configs").joinpath(f"{name}.toml").is_file() else "default"
+
+
+def run_one(spec: RunSpec) -> dict[str, Any]:
+    """Fly one spec in-process and score it; returns the JSON run record (plus ``log`` if asked)."""
+    wall0 = time.perf_counter()
+    sc = load_scenario(spec.scenario, sensors=spec.sensors)
+    mission = load_mission(spec.mission or sc.mission)
+    ref = mission.to_trajectory()
+    cfg_name = spec.companion_config or companion_config_name(spec.scenario)
+    cfg = load_config(cfg_name, sensors=sc.sensors.profile, overrides=spec.overrides or None)
+    if spec.model_mass_scale != 1.0 or spec.model_stiffness_scale != 1.0:
+        from dataclasses import replace
+
+        cfg = replace(cfg, model=cfg.model.scaled(spec.model_mass_scale, spec.model_stiffness_scale))
+    comp = CompanionPipeline(cfg, ref, spec.law, spec.estimator, initial_zp_offset_m=spec.initial_zp_offset_m)
+    log = run(sc, ref, seed=spec.seed, companion=comp)
+    m = metrics_from_log(log)
+    rec: dict[str, Any] = {
+        "attenuation": spec.law,
+        "seed": spec.seed,
+        **m.as_dict(),
+        "sim_s": log.meta["sim_s"],
+        "wall_s": time.perf_counter() - wall0,
+        "estimator": comp.estimator_kind,
+        "companion_config": cfg_name,
+        "slack_events": int(log.meta["slack_events"]),
+    }
+    if spec.model_mass_scale != 1.0 or spec.model_stiffness_scale != 1.0:
+        rec["model_mass_scale"], rec["model_stiffness_scale"] = (
+            spec.model_mass_scale,
+            spec.model_stiffness_scale,
+        )
+    if spec.keep_log:
+        rec["log"] = {
+            **log.arrays,
+            "sag_m": np.array(sc.sag_m),
+            "rest_length_m": np.array(sc.plant.payload.rest_length_m),
+        }
+    return rec
+
+
+def default_workers() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+def run_many(
+    specs: Iterable[RunSpec],
+    workers: int | None = None,
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run specs over ``workers`` processes (default: one per core); results in the order of ``specs``."""
+    specs = list(specs)
+    n = workers or default_workers()
+    out: list[dict[str, Any] | None] = [None] * len(specs)
+    if n <= 1 or len(specs) <= 1:
+        for i, s in enumerate(specs):
+            out[i] = run_one(s)
+            if progress:
+                progress(i + 1, len(specs), out[i])  # type: ignore[arg-type]
+        return out  # type: ignore[return-value]
+    with ProcessPoolExecutor(max_workers=n) as ex:
+        futs = {ex.submit(run_one, s): i for i, s in enumerate(specs)}
+        for done, f in enumerate(as_completed(futs), start=1):
+            out[futs[f]] = f.result()
+            if progress:
+                progress(done, len(specs), out[futs[f]])  # type: ignore[arg-type]
+    return out  # type: ignore[return-value]

@@ -1,0 +1,46 @@
+"""The one place where the physics frame meets MAVLink's NED.
+
+Physics world frame (the paper's): x north, y west, z up ("NWU"); body frame forward-left-up (FLU); Euler angles
+ZYX (yaw psi about z, pitch theta about y, roll phi about x), R = Rz(psi) Ry(theta) Rx(phi) maps body to world.
+MAVLink local frame: NED, body FRD. The two are related by a rotation of pi about the north axis, so
+(x, y, z)_NED = (x, -y, -z)_NWU, roll is the same, pitch and yaw change sign, and body vectors map the same way.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def world_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """A position, velocity or acceleration in the z-up world frame as NED (same units)."""
+    return x, -y, -z
+
+
+def ned_to_world(n: float, e: float, d: float) -> tuple[float, float, float]:
+    """A NED vector as z-up world coordinates (x north, y west, z up)."""
+    return n, -e, -d
+
+
+def body_flu_to_frd(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """A body vector (forward-left-up) as forward-right-down."""
+    return x, -y, -z
+
+
+def body_frd_to_flu(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """A body vector (forward-right-down) as forward-left-up."""
+    return x, -y, -z
+
+
+def euler_world_to_ned(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """ZYX Euler angles (rad) of the FLU body in NWU as those of the FRD body in NED; yaw wrapped to [-pi, pi)."""
+    return roll, -pitch, wrap_pi(-yaw)
+
+
+def euler_ned_to_world(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """ZYX Euler angles (rad) of the FRD body in NED as those of the FLU body in NWU."""
+    return roll, -pitch, wrap_pi(-yaw)
+
+
+def wrap_pi(a: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi

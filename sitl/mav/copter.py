@@ -1,0 +1,481 @@
+"""ArduCopter's flight logic as MAVLink sees it: modes, arming, takeoff, LAND, GUIDED targets, GUID_TIMEOUT.
+
+The physics has no ground model, so this layer owns the landed state. On the ground (disarmed, armed waiting
+for a takeoff, or landed) the vehicle is not ticked: it rests at its state and the published measurements are
+those of a level vehicle at rest (exact: the sensor models run in flight only). Every arming builds a fresh
+``sitl.sim.Vehicle`` from the current parameters and seed, at rest at the start state (home, z = 0 is the
+ground; the payload hangs below it in the model), so each flight is a reproducible run whose physics time
+starts at the takeoff. A takeoff starts on the next telemetry-frame boundary, so the sensors sample on the
+frame clock.
+
+GUIDED SET_POSITION_TARGET_LOCAL_NED follows ArduCopter's ``handle_message_set_position_target_local_ned``:
+ignored outside GUIDED; frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED and BODY_OFFSET_NED; any of the x/y/z
+(vx/vy/vz, afx/afy/afz) ignore bits ignores the whole vector; accepted combinations are position,
+velocity(+acceleration), acceleration, and position+velocity(+acceleration); anything else, a force target,
+an unknown frame or a non-finite value in a used field stops the vehicle (hold position), as ArduCopter does.
+NED <-> world conversions go through ``sitl.frames`` only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from sitl.frames import euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned
+from sitl.mav import mavlink
+from sitl.mav.params import ParamState
+from sitl.plant import IPSI, IVX, IVY, IVZ, IX, IY, IZ
+from sitl.reference import MinJerkLine, min_jerk_duration_s
+from sitl.sim import Vehicle
+from sitl.telemetry import ZERO3, Target, Telemetry
+
+STABILIZE = mavlink.COPTER_MODE_STABILIZE
+GUIDED = mavlink.COPTER_MODE_GUIDED
+LAND = mavlink.COPTER_MODE_LAND
+BRAKE = mavlink.COPTER_MODE_BRAKE
+MODES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LAND: "LAND", BRAKE: "BRAKE"}
+ARMABLE_MODES = frozenset({STABILIZE, GUIDED})
+"""ArduCopter's LAND and BRAKE do not allow arming."""
+FORCE_MAGIC = 21196
+"""param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming/disarming (ArduPilot)."""
+US_PER_S = 1_000_000
+
+LAND_DETECT_Z_M = 0.05
+"""Touchdown (the ground stops the vehicle) once z (m above home) and the held target z are at most this."""
+CRASH_VZ_M_S = 1.5
+"""A touchdown faster than this (m/s) is reported as a hard landing."""
+REJECT_TEXT_PERIOD_US = US_PER_S
+"""At most one STATUSTEXT per second about rejected SET_POSITION_TARGET_LOCAL_NED messages."""
+
+LOCAL_FRAMES = frozenset(
+    {
+        mavlink.MAV_FRAME_LOCAL_NED,
+        mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+        mavlink.MAV_FRAME_BODY_NED,
+        mavlink.MAV_FRAME_BODY_OFFSET_NED,
+    }
+)
+BODY_FRAMES = frozenset({mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED})
+OFFSET_FRAMES = frozenset(
+    {mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED}
+)
+POS_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+VEL_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)
+ACC_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+FORCE_SET = mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET
+YAW_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+YAW_RATE_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+RESULT_FAILED = mavlink.MAV_RESULT_FAILED
+SEV_INFO = mavlink.MAV_SEVERITY_INFO
+SEV_WARNING = mavlink.MAV_SEVERITY_WARNING
+SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+
+
+class TargetKind:
+    """What the latest GUIDED target was (for GUID_TIMEOUT)."""
+
+    NONE = 0
+    POS = 1
+    POS_VEL = 2
+    VEL = 3
+    ACC = 4
+
+
+class TargetResult:
+    IGNORED = 0
+    APPLIED = 1
+    REJECTED = 2
+
+
+@dataclass(frozen=True, slots=True)
+class GuidedTarget:
+    """The fields of a SET_POSITION_TARGET_LOCAL_NED (NED, as sent)."""
+
+    frame: int
+    type_mask: int
+    pos: tuple[float, float, float]
+    vel: tuple[float, float, float]
+    acc: tuple[float, float, float]
+    yaw: float
+    yaw_rate: float
+
+
+Notify = Callable[[int, str], None]
+
+
+def _rotate_ne(v: tuple[float, float, float], yaw_ned: float) -> tuple[float, float, float]:
+    """A body-frame (forward, right, down) vector with its horizontal part turned to north/east by yaw."""
+    c, s = math.cos(yaw_ned), math.sin(yaw_ned)
+    return v[0] * c - v[1] * s, v[0] * s + v[1] * c, v[2]
+
+
+def _finite(v: tuple[float, ...]) -> bool:
+    return all(math.isfinite(c) for c in v)
+
+
+class Copter:
+    """The simulated ArduCopter: wraps a ``Vehicle`` and drives its GUIDED target from MAVLink events."""
+
+    def __init__(self, params: ParamState, seed: int, notify: Notify) -> None:
+        self.params = params
+        self.seed = seed
+        self.notify = notify
+        self.vehicle = Vehicle(params.scenario, seed)
+        sc = params.scenario
+        self.tick_us = round(US_PER_S / sc.autopilot.rate_hz)
+        self.frame_us = round(US_PER_S / sc.sensors.telemetry_rate_hz)
+        self.mode = STABILIZE
+        self.armed = False
+        self.flying = False
+        self.flight = 0
+        self.now_us = 0
+        self.offset_us = 0
+        """Boot time (µs) of the vehicle's t = 0: boot_us = round(t_s * 1e6) + offset_us."""
+        self.takeoff: MinJerkLine | None = None
+        self.takeoff_alt_m: float | None = None
+        self.landing_ground_t_s: float | None = None
+        self.landed_since_us: int | None = None
+        self.target_kind = TargetKind.NONE
+        self.target_t_s = 0.0
+        self.rejected_targets = 0
+        self._takeoff_yaw = 0.0
+        self._ground_pose = (0.0, 0.0, 0.0, 0.0)
+        self._last_reject_text_us = -REJECT_TEXT_PERIOD_US
+
+    # ----------------------------------------------------------------- state seen on MAVLink
+    @property
+    def landed_state(self) -> int:
+        if not self.flying:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.takeoff is not None:
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == LAND:
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    @property
+    def flight_time_s(self) -> float:
+        return self.vehicle.t_s
+
+    def telemetry(self, now_us: int) -> Telemetry:
+        """The published measurements at boot time ``now_us``, sample times in vehicle time.
+
+        ``offset_us`` maps them to boot time; on the ground the samples are taken now.
+        """
+        if not self.flying:
+            t = self.vehicle.t_s
+            self.offset_us = now_us - round(t * US_PER_S)
+            return self._ground_telemetry(t, t)
+        tel = self.vehicle.telemetry()
+        if (
+            tel.pos_t_s == -math.inf
+            or tel.att_t_s == -math.inf
+            or tel.accel_t_s == -math.inf
+            or tel.vel_t_s == -math.inf
+            or tel.gyro_t_s == -math.inf
+            or tel.rates_t_s == -math.inf
+            or tel.thrust_t_s == -math.inf
+        ):
+            tel = self._fill_missing(tel)
+        return tel
+
+    def _ground_telemetry(self, t: float, ts: float) -> Telemetry:
+        """A level vehicle at rest where the physics left it: frame time t, sample time ts (vehicle time)."""
+        x, y, z, yaw = self._ground_pose if self.flying else self._pose()
+        g = self.params.scenario.plant.body.g_m_s2
+        return Telemetry(
+            t, (x, y, z), ts, ZERO3, ts, (0.0, 0.0, yaw), ts, ZERO3, ts, (0.0, 0.0, g), ts, ZERO3, ts, 0.0, ts
+        )
+
+    def _pose(self) -> tuple[float, float, float, float]:
+        s = self.vehicle.plant.state
+        return s[IX], s[IY], s[IZ], s[IPSI]
+
+    def _fill_missing(self, tel: Telemetry) -> Telemetry:
+        """Fields whose first in-flight sample has not arrived yet keep their on-ground values (at t = 0)."""
+        ground = self._ground_telemetry(tel.t_s, 0.0)
+        repl = {}
+        for key, tkey in (
+            ("pos_m", "pos_t_s"),
+            ("vel_m_s", "vel_t_s"),
+            ("att_rad", "att_t_s"),
+            ("rates_rad_s", "rates_t_s"),
+            ("accel_m_s2", "accel_t_s"),
+            ("gyro_rad_s", "gyro_t_s"),
+            ("thrust_n", "thrust_t_s"),
+        ):
+            if getattr(tel, tkey) == -math.inf:
+                repl[key] = getattr(ground, key)
+                repl[tkey] = getattr(ground, tkey)
+        return dataclasses.replace(tel, **repl)
+
+    # ----------------------------------------------------------------- commands
+    def set_mode(self, mode: int) -> int:
+        """SET_MODE / MAV_CMD_DO_SET_MODE with an ArduCopter custom mode number."""
+        if mode not in MODES:
+            self.notify(SEV_WARNING, f"Flight mode change failed: mode {mode} not available")
+            return RESULT_FAILED
+        if mode == self.mode:
+            return RESULT_ACCEPTED
+        self.mode = mode
+        if self.flying:
+            self.takeoff = None
+            self.takeoff_alt_m = None
+            if mode == LAND:
+                self._begin_land()
+            else:  # GUIDED / BRAKE stop and hold; STABILIZE with centred sticks (no RC here) holds too
+                self._hold_here()
+        elif mode == LAND and self.armed:
+            self.takeoff_alt_m = None
+            self._disarm_now("Disarming motors")
+        return RESULT_ACCEPTED
+
+    def prearm_problems(self) -> list[str]:
+        sc = self.params.scenario
+        out = []
+        hover_n = (sc.plant.body.mass_kg + sc.plant.payload.mass_kg) * sc.plant.body.g_m_s2
+        if sc.plant.actuator.thrust_max_n <= hover_n:
+            out.append(
+                f"MOT_THST_MAX_N {sc.plant.actuator.thrust_max_n:g} N below hover thrust {hover_n:.1f} N"
+            )
+        if sc.gust.enabled and sc.gust.t_off_s < sc.gust.t_on_s:
+            out.append("SIM_GUST_OFF before SIM_GUST_ON")
+        return out
+
+    def arm(self, force: bool = False) -> int:
+        if self.armed:
+            return RESULT_ACCEPTED
+        if self.mode not in ARMABLE_MODES:
+            self.notify(SEV_CRITICAL, "Arm: Mode not armable")
+            return RESULT_FAILED
+        problems = [] if force or not self.params.config.arming_check else self.prearm_problems()
+        for p in problems:
+            self.notify(SEV_CRITICAL, f"PreArm: {p}")
+        if problems:
+            return RESULT_FAILED
+        try:
+            vehicle = Vehicle(self.params.scenario, self.seed)
+        except ValueError as exc:
+            self.notify(SEV_CRITICAL, f"PreArm: {exc}"[:50])
+            return RESULT_FAILED
+        self.vehicle = vehicle
+        self.armed = True
+        self.landed_since_us = self.now_us
+        self.target_kind = TargetKind.NONE
+        self.notify(SEV_INFO, "Arming motors")
+        return RESULT_ACCEPTED
+
+    def disarm(self, force: bool = False) -> int:
+        if not self.armed:
+            return RESULT_ACCEPTED
+        if self.flying and not force:
+            self.notify(SEV_WARNING, "Disarm refused: flying (force with 21196)")
+            return RESULT_FAILED
+        self._disarm_now("Disarming motors")
+        return RESULT_ACCEPTED
+
+    def _disarm_now(self, text: str) -> None:
+        self.armed = False
+        self.flying = False
+        self.takeoff = None
+        self.takeoff_alt_m = None
+        self.landed_since_us = None
+        self.notify(SEV_INFO, text)
+
+    def request_takeoff(self, alt_m: float) -> int:
+        """MAV_CMD_NAV_TAKEOFF (altitude above home, m): ArduCopter's ``do_user_takeoff`` conditions."""
+        if not self.armed or self.flying or self.mode != GUIDED or self.takeoff_alt_m is not None:
+            return RESULT_FAILED
+        if not math.isfinite(alt_m) or alt_m <= self.vehicle.plant.state[IZ] + LAND_DETECT_Z_M:
+            return RESULT_FAILED
+        self.takeoff_alt_m = alt_m
+        return RESULT_ACCEPTED
+
+    def request_land(self) -> int:
+        """MAV_CMD_NAV_LAND: switch to LAND (land here)."""
+        return self.set_mode(LAND)
+
+    # ----------------------------------------------------------------- GUIDED targets
+    def guided_target(self, g: GuidedTarget) -> int:
+        """Apply a SET_POSITION_TARGET_LOCAL_NED as ArduCopter does; returns a ``TargetResult``."""
+        if self.mode != GUIDED:
+            return TargetResult.IGNORED
+        m = g.type_mask
+        pos_ig, vel_ig, acc_ig = bool(m & POS_IGNORE), bool(m & VEL_IGNORE), bool(m & ACC_IGNORE)
+        ok = g.frame in LOCAL_FRAMES and not (m & FORCE_SET and not acc_ig)
+        ok = ok and (pos_ig or _finite(g.pos)) and (vel_ig or _finite(g.vel)) and (acc_ig or _finite(g.acc))
+        ok = (
+            ok
+            and (m & YAW_IGNORE or math.isfinite(g.yaw))
+            and (m & YAW_RATE_IGNORE or math.isfinite(g.yaw_rate))
+        )
+        ok = ok and not (pos_ig and vel_ig and acc_ig)
+        if not ok:
+            self._reject()
+            return TargetResult.REJECTED
+        if not self.flying:
+            return TargetResult.IGNORED  # on the ground GUIDED keeps the vehicle there
+        s = self.vehicle.plant.state
+        t = self.vehicle.t_s
+        cur = (s[IX], s[IY], s[IZ])
+        cur_ned = world_to_ned(*cur)
+        yaw_ned = euler_world_to_ned(0.0, 0.0, s[IPSI])[2]
+        body = g.frame in BODY_FRAMES
+        pos = cur
+        if not pos_ig:
+            p = _rotate_ne(g.pos, yaw_ned) if body else g.pos
+            if g.frame in OFFSET_FRAMES:
+                p = (p[0] + cur_ned[0], p[1] + cur_ned[1], p[2] + cur_ned[2])
+            pos = ned_to_world(*p)
+        vel = ZERO3 if vel_ig else ned_to_world(*(_rotate_ne(g.vel, yaw_ned) if body else g.vel))
+        acc = ZERO3 if acc_ig else ned_to_world(*(_rotate_ne(g.acc, yaw_ned) if body else g.acc))
+        held = self.vehicle.autopilot.held
+        yaw = held.target.yaw_rad + held.target.yaw_rate_rad_s * max(0.0, t - held.t_set_s)
+        if not m & YAW_IGNORE:
+            yaw = euler_ned_to_world(0.0, 0.0, g.yaw + (yaw_ned if body else 0.0))[2]
+        yaw_rate = 0.0 if m & YAW_RATE_IGNORE else ned_to_world(0.0, 0.0, g.yaw_rate)[2]
+        if not pos_ig:
+            kind = TargetKind.POS if vel_ig and acc_ig else TargetKind.POS_VEL
+            if vel_ig:
+                acc = ZERO3  # ArduCopter: position-only when velocity is ignored
+        elif not vel_ig:
+            kind = TargetKind.VEL
+        else:
+            kind = TargetKind.ACC
+            vel = (s[IVX], s[IVY], s[IVZ])
+        if pos_ig and not vel_ig and acc_ig:
+            acc = ZERO3
+        self.takeoff = None
+        self.takeoff_alt_m = None
+        self.vehicle.set_target(Target(pos, vel, acc, yaw, yaw_rate))
+        self.target_kind = kind
+        self.target_t_s = t
+        return TargetResult.APPLIED
+
+    def _reject(self) -> None:
+        self.rejected_targets += 1
+        if self.flying:
+            self._hold_here()
+        if self.now_us - self._last_reject_text_us >= REJECT_TEXT_PERIOD_US:
+            self._last_reject_text_us = self.now_us
+            self.notify(SEV_WARNING, f"Guided: bad SET_POSITION_TARGET ({self.rejected_targets} so far)")
+
+    def _hold_here(self) -> None:
+        s = self.vehicle.plant.state
+        self.vehicle.set_target(Target((s[IX], s[IY], s[IZ]), yaw_rad=self._held_yaw()))
+        self.target_kind = TargetKind.NONE
+        self.landing_ground_t_s = None
+
+    def _held_yaw(self) -> float:
+        held = self.vehicle.autopilot.held
+        return held.target.yaw_rad + held.target.yaw_rate_rad_s * max(0.0, self.vehicle.t_s - held.t_set_s)
+
+    def _begin_land(self) -> None:
+        s = self.vehicle.plant.state
+        v = self.params.config.land_speed_cm_s / 100.0
+        self.vehicle.set_target(Target((s[IX], s[IY], s[IZ]), (0.0, 0.0, -v), yaw_rad=self._held_yaw()))
+        self.target_kind = TargetKind.NONE
+        self.landing_ground_t_s = None
+
+    # ----------------------------------------------------------------- time
+    def _start_flight(self) -> None:
+        veh = self.vehicle
+        s = veh.plant.state
+        t = veh.t_s
+        self.offset_us = self.now_us - round(t * US_PER_S)
+        alt = self.takeoff_alt_m
+        assert alt is not None
+        self.takeoff_alt_m = None
+        start = (s[IX], s[IY], s[IZ])
+        v = self.params.config.wpnav_speed_up_cm_s / 100.0
+        self.takeoff = MinJerkLine(
+            t, min_jerk_duration_s(alt - start[2], v), start, (start[0], start[1], alt), "takeoff"
+        )
+        self._takeoff_yaw = s[IPSI]
+        self._ground_pose = self._pose()
+        veh.autopilot.reset_attitude_filters(s)
+        self.flying = True
+        self.flight += 1
+        self.landed_since_us = None
+        self.target_kind = TargetKind.NONE
+
+    def step(self, now_us: int) -> None:
+        """One autopilot period starting at boot time ``now_us``: flight logic, then the physics if flying."""
+        self.now_us = now_us
+        if self.takeoff_alt_m is not None and now_us % self.frame_us == 0:
+            self._start_flight()
+        if not self.flying:
+            delay = self.params.config.disarm_delay_s
+            if (
+                self.armed
+                and delay > 0
+                and self.landed_since_us is not None
+                and now_us - self.landed_since_us >= delay * US_PER_S
+                and self.takeoff_alt_m is None
+            ):
+                self._disarm_now("Disarming motors")
+            return
+        veh = self.vehicle
+        t = veh.t_s
+        tk = self.takeoff
+        if tk is not None:
+            pos, vel, acc = tk.state(t)
+            veh.set_target(Target(pos, vel, acc, self._takeoff_yaw))
+            if t >= tk.t0_s + tk.duration_s:
+                self.takeoff = None
+        elif self.mode == LAND:
+            self._land_logic(t)
+        elif (
+            self.target_kind != TargetKind.NONE
+            and self.target_kind != TargetKind.POS
+            and t - self.target_t_s > self.params.config.guid_timeout_s
+        ):
+            if self.target_kind == TargetKind.POS_VEL:
+                pos, _, _ = veh.autopilot.held.at(t)
+                veh.set_target(Target(pos, yaw_rad=self._held_yaw()))
+                self.target_kind = TargetKind.NONE
+            else:
+                self._hold_here()
+        veh.tick()
+        self._detect_landing()
+
+    def _land_logic(self, t: float) -> None:
+        held = self.vehicle.autopilot.held
+        if self.landing_ground_t_s is None and held.at(t)[0][2] <= 0.0:
+            p = held.target.pos_m
+            self.vehicle.set_target(Target((p[0], p[1], 0.0), yaw_rad=self._held_yaw()))
+            self.landing_ground_t_s = t
+
+    def _detect_landing(self) -> None:
+        veh = self.vehicle
+        s = veh.plant.state
+        t = veh.t_s
+        if self.takeoff is not None:
+            return
+        if s[IZ] > LAND_DETECT_Z_M or veh.autopilot.held.at(t)[0][2] > LAND_DETECT_Z_M:
+            return
+        if s[IVZ] < -CRASH_VZ_M_S:
+            self.notify(SEV_CRITICAL, f"Hard landing at {-s[IVZ]:.1f} m/s")
+        self.flying = False
+        self.landed_since_us = self.now_us + self.tick_us
+        self.landing_ground_t_s = None
+        self.target_kind = TargetKind.NONE
+        self.notify(SEV_INFO, "Land complete")
+        if self.mode == LAND:
+            self._disarm_now("Disarming motors")

@@ -1,0 +1,248 @@
+"""UDP links in pymavlink's endpoint notation, each with its own MAVLink sequence numbers and parser.
+
+``udpout:HOST:PORT`` sends to a fixed address from an ephemeral port (replies come back to that port);
+``udpin:HOST:PORT`` binds HOST:PORT and makes one link per peer address that sends to it. Sockets are
+non-blocking; outgoing messages of one tick are packed into as few datagrams as possible (at most
+``MAX_DATAGRAM_BYTES`` each, so small receive buffers such as MAVSDK's 2 kB one never truncate them). A
+datagram that does not parse is counted and dropped, never raised. Every packet in and out can be copied to a
+MAVProxy-format telemetry log (``TLog``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import select
+import socket
+import struct
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, BinaryIO
+
+from sitl.mav import COMPONENT_ID, SYSTEM_ID, mavlink
+
+MAX_DATAGRAM_BYTES = 1200
+"""Largest datagram we build from batched messages (a single bigger message still goes alone)."""
+RECV_BYTES = 65535
+SOCKET_BUFFER_BYTES = 1 << 20
+MAX_DATAGRAMS_PER_POLL = 256
+"""Datagrams read from one socket per poll, so one flooding peer cannot starve the simulation."""
+KINDS = ("udpout", "udpin")
+TLOG_STAMP = struct.Struct(">Q")
+_HEADER_LEN = mavlink.HEADER_LEN_V1 + 2
+
+
+class EndpointError(ValueError):
+    """An endpoint string that is not ``udpout:HOST:PORT`` or ``udpin:HOST:PORT``."""
+
+
+class PortInUseError(OSError):
+    """A ``udpin`` endpoint whose address is already bound by another socket."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    kind: str
+    host: str
+    port: int
+
+    @classmethod
+    def parse(cls, text: str) -> Endpoint:
+        kind, _, rest = text.partition(":")
+        host, _, port = rest.rpartition(":")
+        if kind not in KINDS or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise EndpointError(f"bad endpoint {text!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+        return cls(kind, host, int(port))
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+class TLog:
+    """MAVProxy's .tlog: for every packet, an 8-byte big-endian timestamp (unix µs) then the raw packet."""
+
+    def __init__(self, path: str, clock_us: Callable[[], int]) -> None:
+        self._f: BinaryIO = open(path, "wb")  # noqa: SIM115 - closed by close()
+        self._clock_us = clock_us
+        self.records = 0
+
+    def write(self, packet: bytes | bytearray) -> None:
+        self._f.write(TLOG_STAMP.pack(self._clock_us()) + packet)
+        self.records += 1
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            self._f.close()
+
+
+def _new_parser() -> Any:
+    p = mavlink.MAVLink(None, 0, 0)
+    p.robust_parsing = True
+    return p
+
+
+def _reset_parser(p: Any) -> None:
+    """Forget a partial packet: a UDP datagram never continues in the next one."""
+    p.buf = bytearray()
+    p.buf_index = 0
+    p.expected_length = _HEADER_LEN
+    p.have_prefix_error = False
+
+
+class Link:
+    """One peer: where datagrams go, our sequence numbers towards it and a parser for what it sends."""
+
+    def __init__(self, sock: socket.socket, addr: tuple[str, int], name: str, tlog: TLog | None) -> None:
+        self.sock = sock
+        self.addr = addr
+        self.name = name
+        self.tlog = tlog
+        self.enc = mavlink.MAVLink(None, SYSTEM_ID, COMPONENT_ID)
+        self.parser = _new_parser()
+        self.out = bytearray()
+        self.rx_packets = 0
+        self.rx_errors = 0
+        self.tx_packets = 0
+        self.tx_dropped = 0
+        self.state: Any = None
+        """Whatever the server keeps per link (stream schedules, protocol state)."""
+
+    def queue(self, msg: Any) -> None:
+        """Pack ``msg`` with this link's sequence number and add it to the pending datagram."""
+        enc = self.enc
+        buf = msg.pack(enc)
+        enc.seq = (enc.seq + 1) & 0xFF
+        if len(self.out) + len(buf) > MAX_DATAGRAM_BYTES and self.out:
+            self.flush()
+        self.out += buf
+        self.tx_packets += 1
+        if self.tlog is not None:
+            self.tlog.write(buf)
+
+    def flush(self) -> None:
+        if not self.out:
+            return
+        try:
+            self.sock.sendto(self.out, self.addr)
+        except OSError:
+            self.tx_dropped += 1
+        self.out.clear()
+
+    def parse(self, data: bytes) -> list[Any]:
+        """The valid messages in one datagram (bad bytes are counted in ``rx_errors``)."""
+        p = self.parser
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - a garbage datagram must never stop the vehicle
+            self.rx_errors += 1
+            _reset_parser(p)
+            return []
+        if p.buf_len() > 0:
+            self.rx_errors += 1
+            _reset_parser(p)
+        good = []
+        for m in msgs:
+            if isinstance(m, mavlink.MAVLink_bad_data) or m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                self.rx_errors += 1
+                continue
+            good.append(m)
+            if self.tlog is not None:
+                self.tlog.write(m.get_msgbuf())
+        self.rx_packets += len(good)
+        return good
+
+
+def _udp_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setblocking(False)
+    for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
+        with contextlib.suppress(OSError):
+            s.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
+    return s
+
+
+def out_link(ep: Endpoint, tlog: TLog | None) -> Link:
+    """A ``udpout`` link (its socket bound to an ephemeral port)."""
+    s = _udp_socket()
+    s.bind(("", 0))
+    return Link(s, (ep.host, ep.port), str(ep), tlog)
+
+
+class LinkSet:
+    """All the links of the vehicle: fixed ``udpout`` peers and the peers found on ``udpin`` sockets."""
+
+    def __init__(self, outs: list[Endpoint], listens: list[Endpoint], tlog: TLog | None = None) -> None:
+        self.tlog = tlog
+        self.links: list[Link] = []
+        self._out_by_sock: dict[socket.socket, Link] = {}
+        self._in_socks: dict[socket.socket, Endpoint] = {}
+        self._in_links: dict[tuple[socket.socket, tuple[str, int]], Link] = {}
+        try:
+            for ep in listens:
+                s = _udp_socket()
+                try:
+                    s.bind((ep.host, ep.port))
+                except OSError as exc:
+                    s.close()
+                    if exc.errno == errno.EADDRINUSE:
+                        raise PortInUseError(
+                            exc.errno, f"cannot listen on {ep}: address already in use"
+                        ) from exc
+                    raise
+                self._in_socks[s] = ep
+            for ep in outs:
+                link = out_link(ep, tlog)
+                self.links.append(link)
+                self._out_by_sock[link.sock] = link
+        except OSError:
+            self.close()
+            raise
+        self.sockets = [*self._out_by_sock, *self._in_socks]
+        self.on_new_link: Callable[[Link], None] | None = None
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block up to ``timeout_s`` until a socket is readable; True if one is."""
+        try:
+            r, _, _ = select.select(self.sockets, (), (), max(0.0, timeout_s))
+        except InterruptedError:
+            return False
+        return bool(r)
+
+    def _link_for(self, sock: socket.socket, addr: tuple[str, int]) -> Link:
+        link = self._out_by_sock.get(sock)
+        if link is not None:
+            return link
+        key = (sock, addr)
+        link = self._in_links.get(key)
+        if link is None:
+            link = Link(sock, addr, f"{self._in_socks[sock]}<-{addr[0]}:{addr[1]}", self.tlog)
+            self._in_links[key] = link
+            self.links.append(link)
+            if self.on_new_link is not None:
+                self.on_new_link(link)
+        return link
+
+    def receive(self) -> Iterator[tuple[Link, list[Any]]]:
+        """Datagrams waiting now, one (link, messages) at a time; stop iterating to leave the rest queued."""
+        for sock in self.sockets:
+            for _ in range(MAX_DATAGRAMS_PER_POLL):
+                try:
+                    data, addr = sock.recvfrom(RECV_BYTES)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. ICMP port unreachable reported on a udpout socket
+                    continue
+                link = self._link_for(sock, addr)
+                msgs = link.parse(data)
+                if msgs:
+                    yield link, msgs
+
+    def flush(self) -> None:
+        for link in self.links:
+            if link.out:
+                link.flush()
+
+    def close(self) -> None:
+        for s in [*self._out_by_sock, *self._in_socks]:
+            s.close()

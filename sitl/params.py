@@ -1,0 +1,235 @@
+"""Scenario parameters: frozen dataclasses loaded from TOML files shipped in ``sitl/scenarios``.
+
+Every physical value carries its unit in its name. Values the paper does not give are chosen and justified in
+``docs/model.md``. Nothing here holds state: a scenario is a value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from sitl.tomlconfig import ScenarioError, build_dataclass, merge_tables
+
+__all__ = ["ScenarioError", "Scenario", "load_scenario", "sensor_profile"]
+
+SCENARIO_PACKAGE = "sitl.scenarios"
+
+
+@dataclass(frozen=True)
+class BodyParams:
+    """Rigid quadrotor (paper Table 1)."""
+
+    mass_kg: float = 2.2
+    arm_m: float = 0.1725
+    ixx_kg_m2: float = 0.0167
+    iyy_kg_m2: float = 0.0167
+    izz_kg_m2: float = 0.0231
+    g_m_s2: float = 9.81
+
+
+@dataclass(frozen=True)
+class PayloadParams:
+    """Payload on a flexible vertical attachment (spring k_p, rest length l_b, optional damping c_p)."""
+
+    mass_kg: float = 0.44
+    stiffness_n_m: float = 15.0
+    damping_n_s_m: float = 0.0
+    rest_length_m: float = 0.20
+    cord: bool = False
+    """True: an elastic cord that cannot push (tension >= 0); slack events are counted."""
+
+    def sag_m(self, g_m_s2: float) -> float:
+        """Static sag delta = m_p g / k_p below the rest length."""
+        return self.mass_kg * g_m_s2 / self.stiffness_n_m
+
+
+@dataclass(frozen=True)
+class AeroParams:
+    """Quadratic drag F = -1/2 rho Cd A (v - v_air)|v - v_air| on each body, per world axis."""
+
+    air_density_kg_m3: float = 1.225
+    uav_cd: float = 1.2
+    uav_area_xy_m2: float = 0.02
+    uav_area_z_m2: float = 0.20
+    payload_cd: float = 1.05
+    payload_area_xy_m2: float = 0.01
+    payload_area_z_m2: float = 0.0225
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Actuator limits and an optional first-order lag on thrust and torques (lag 0 = ideal)."""
+
+    thrust_min_n: float = 0.0
+    thrust_max_n: float = 60.0
+    torque_max_rp_n_m: float = 2.0
+    torque_max_yaw_n_m: float = 0.5
+    lag_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    body: BodyParams = field(default_factory=BodyParams)
+    payload: PayloadParams = field(default_factory=PayloadParams)
+    aero: AeroParams = field(default_factory=AeroParams)
+    actuator: ActuatorParams = field(default_factory=ActuatorParams)
+    dt_s: float = 0.001
+    """Fixed physics step (RK4)."""
+
+
+@dataclass(frozen=True)
+class GustParams:
+    """MIL-F-8785C low-altitude Dryden turbulence, three axes, with an on/off window and smooth ramps.
+
+    Intensity: ``sigma_w_m_s`` if set, else ``0.1 * W20`` with W20 from ``w20_kt`` if set, else from
+    ``intensity`` (light 15 kt, moderate 30 kt, severe 45 kt). ``scale`` multiplies every sigma.
+    """
+
+    enabled: bool = True
+    altitude_m: float = 10.0
+    airspeed_m_s: float = 5.0
+    """Speed V of the air past the vehicle that converts the spatial spectra to time (> 0)."""
+    intensity: str = "light"
+    w20_kt: float | None = None
+    sigma_w_m_s: float | None = None
+    scale: float = 1.0
+    axes: tuple[str, ...] = ("u", "v", "w")
+    """Which components are generated; u, v along world x, y and w along world z (up)."""
+    t_on_s: float = 30.0
+    t_off_s: float = 45.0
+    ramp_s: float = 1.0
+    grid_dt_s: float = 0.01
+    """Fixed time grid of the gust generator, independent of the physics step."""
+    mean_wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Steady wind added to the gust, world frame (always on)."""
+    seed_offset: int = 0
+
+
+@dataclass(frozen=True)
+class SmcAxisGains:
+    """Sliding surface s = lam e + de/dt, reaching law ds/dt = -eps sat(s/phi) - eta s."""
+
+    lam: float
+    eta: float
+    eps: float
+
+
+@dataclass(frozen=True)
+class AutopilotParams:
+    """Sliding-mode position (outer) and attitude (inner) control, paper Table 2 gains by default."""
+
+    x: SmcAxisGains = SmcAxisGains(lam=3.0, eta=0.4, eps=2.2)
+    y: SmcAxisGains = SmcAxisGains(lam=3.2, eta=0.4, eps=1.8)
+    z: SmcAxisGains = SmcAxisGains(lam=3.2, eta=0.4, eps=1.8)
+    phi: SmcAxisGains = SmcAxisGains(lam=1.5, eta=0.04, eps=1.5)
+    theta: SmcAxisGains = SmcAxisGains(lam=1.5, eta=0.04, eps=1.1)
+    psi: SmcAxisGains = SmcAxisGains(lam=1.5, eta=0.04, eps=1.1)
+    boundary_pos_m_s: float = 0.2
+    """Boundary layer of sat() for the position surfaces (units of s: m/s)."""
+    boundary_att_rad_s: float = 0.05
+    """Boundary layer of sat() for the attitude surfaces (rad/s)."""
+    cmd_filter_omega_rad_s: float = 25.0
+    cmd_filter_zeta: float = 1.0
+    tilt_max_rad: float = 0.6
+    rate_hz: float = 500.0
+    total_mass_kg: float | None = None
+    """The autopilot's m~ = m + m_p; None: the plant's true total mass (the paper's assumption)."""
+
+
+@dataclass(frozen=True)
+class SensorChannel:
+    """One published measurement: its rate, white noise, constant bias and latency."""
+
+    rate_hz: float = 100.0
+    noise_std: float = 0.0
+    bias: float = 0.0
+    latency_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """What an autopilot publishes. Units: m, m/s, rad, rad/s, m/s^2, N."""
+
+    profile: str = "ideal"
+    telemetry_rate_hz: float = 100.0
+    """Rate at which a companion receives telemetry frames and answers with setpoints."""
+    position: SensorChannel = field(default_factory=SensorChannel)
+    velocity: SensorChannel = field(default_factory=SensorChannel)
+    attitude: SensorChannel = field(default_factory=SensorChannel)
+    rates: SensorChannel = field(default_factory=SensorChannel)
+    accel: SensorChannel = field(default_factory=SensorChannel)
+    gyro: SensorChannel = field(default_factory=SensorChannel)
+    thrust: SensorChannel = field(default_factory=SensorChannel)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "case1"
+    description: str = ""
+    duration_s: float = 100.0
+    mission: str = "five_stage.waypoints"
+    """Mission file in the ``mission`` package (or a path) that gives the reference."""
+    initial_yaw_rad: float = 0.5
+    log_rate_hz: float = 250.0
+    plant: PlantParams = field(default_factory=PlantParams)
+    gust: GustParams = field(default_factory=GustParams)
+    autopilot: AutopilotParams = field(default_factory=AutopilotParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+
+    @property
+    def total_mass_kg(self) -> float:
+        return self.plant.body.mass_kg + self.plant.payload.mass_kg
+
+    @property
+    def sag_m(self) -> float:
+        return self.plant.payload.sag_m(self.plant.body.g_m_s2)
+
+
+def _read_toml(name_or_path: str) -> tuple[dict[str, Any], str]:
+    path = Path(name_or_path)
+    if path.suffix == ".toml" and path.exists():
+        return tomllib.loads(path.read_text()), str(path)
+    res = resources.files(SCENARIO_PACKAGE).joinpath(f"{name_or_path}.toml")
+    if not res.is_file():
+        avail = sorted(
+            p.name[:-5] for p in resources.files(SCENARIO_PACKAGE).iterdir() if p.name.endswith(".toml")
+        )
+        raise ScenarioError(f"no scenario named {name_or_path!r}; available: {', '.join(avail)}")
+    return tomllib.loads(res.read_text()), f"sitl/scenarios/{name_or_path}.toml"
+
+
+def sensor_profile(profile: str) -> SensorParams:
+    """The named sensor profile from ``sitl/scenarios/sensor_profiles.toml`` ('ideal' or 'realistic')."""
+    data = tomllib.loads(resources.files(SCENARIO_PACKAGE).joinpath("sensor_profiles.toml").read_text())
+    if profile not in data:
+        raise ScenarioError(f"unknown sensor profile {profile!r}; available: {', '.join(sorted(data))}")
+    return build_dataclass(SensorParams, {"profile": profile, **data[profile]}, f"sensor_profiles.{profile}")
+
+
+def load_scenario(
+    name_or_path: str, sensors: str | None = None, overrides: dict[str, Any] | None = None
+) -> Scenario:
+    """Load a scenario by package name (``case1``) or TOML path, optionally with another sensor profile.
+
+    A scenario may start with ``extends = "other"`` to inherit another scenario's tables.
+    """
+    data, where = _read_toml(name_or_path)
+    try:
+        while "extends" in data:
+            parent, _ = _read_toml(data.pop("extends"))
+            data = merge_tables(parent, data)
+        if overrides:
+            data = merge_tables(data, overrides)
+        profile_name = sensors or data.pop("sensor_profile", "ideal")
+        data.pop("sensor_profile", None)
+        prof = dataclasses.asdict(sensor_profile(profile_name))
+        data["sensors"] = merge_tables(prof, data.get("sensors", {}))
+        data["sensors"]["profile"] = profile_name
+        return build_dataclass(Scenario, data, where)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where}: {exc}") from exc

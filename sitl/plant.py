@@ -1,0 +1,224 @@
+"""The paper's 7-DOF quadrotor with a payload on a flexible vertical attachment (hover-simplified equations).
+
+State (14 floats, z-up world, SI): [x, y, z, phi, theta, psi, z_p, vx, vy, vz, dphi, dtheta, dpsi, vz_p].
+Inputs: U1 collective thrust (N) along body z, U2..U4 body torques (N m). The air velocity (gust plus mean
+wind, m/s) is held over a physics step. The payload follows the UAV laterally (the paper's assumption), so the
+lateral equations carry the total mass and the drag of both bodies.
+
+Pure code: ``derivative`` and ``rk4_step`` are functions of their arguments; ``Plant`` only adds the actuator
+limits and lag, and counts slack events of an elastic cord.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sitl.params import PlantParams
+
+N_STATE = 14
+IX, IY, IZ, IPHI, ITHETA, IPSI, IZP = range(7)
+IVX, IVY, IVZ, IP, IQ, IR, IVZP = range(7, 14)
+
+State = list[float]
+
+
+@dataclass(frozen=True, slots=True)
+class PlantConstants:
+    """Flattened constants used in the inner loop (precomputed once per plant)."""
+
+    m: float
+    mp: float
+    mt: float
+    g: float
+    ix: float
+    iy: float
+    iz: float
+    kp: float
+    cp: float
+    lb: float
+    cord: bool
+    kd_xy: float
+    kd_z: float
+    kd_zp: float
+
+    @classmethod
+    def from_params(cls, p: PlantParams) -> PlantConstants:
+        a = p.aero
+        half_rho = 0.5 * a.air_density_kg_m3
+        return cls(
+            m=p.body.mass_kg,
+            mp=p.payload.mass_kg,
+            mt=p.body.mass_kg + p.payload.mass_kg,
+            g=p.body.g_m_s2,
+            ix=p.body.ixx_kg_m2,
+            iy=p.body.iyy_kg_m2,
+            iz=p.body.izz_kg_m2,
+            kp=p.payload.stiffness_n_m,
+            cp=p.payload.damping_n_s_m,
+            lb=p.payload.rest_length_m,
+            cord=p.payload.cord,
+            kd_xy=half_rho * (a.uav_cd * a.uav_area_xy_m2 + a.payload_cd * a.payload_area_xy_m2),
+            kd_z=half_rho * a.uav_cd * a.uav_area_z_m2,
+            kd_zp=half_rho * a.payload_cd * a.payload_area_z_m2,
+        )
+
+
+def spring_tension(c: PlantConstants, z: float, zp: float, vz: float, vzp: float) -> float:
+    """Attachment tension f_s (N, positive pulls the bodies together): k_p stretch + c_p stretch rate.
+
+    With an elastic cord the tension is zero while the cord is slack and never negative.
+    """
+    stretch = z - zp - c.lb
+    f = c.kp * stretch + c.cp * (vz - vzp)
+    if c.cord and (stretch <= 0.0 or f < 0.0):
+        return 0.0
+    return f
+
+
+def derivative(
+    c: PlantConstants, s: State, u1: float, u2: float, u3: float, u4: float, wx: float, wy: float, wz: float
+) -> list[float]:
+    """Time derivative of the state for held inputs and air velocity (the paper's Appendix A.1 equations).
+
+    Drag opposes the velocity relative to the air: F = -k v_rel |v_rel| (the paper prints the opposite sign).
+    """
+    return make_derivative(c)(s, u1, u2, u3, u4, wx, wy, wz)
+
+
+def make_derivative(c: PlantConstants):
+    """``derivative`` specialised to one plant: constants bound as locals (it runs 400,000 times a flight)."""
+    m, mp, mt, g, ix, iy, iz = c.m, c.mp, c.mt, c.g, c.ix, c.iy, c.iz
+    kp, cp, lb, cord, kxy, kz, kzp = c.kp, c.cp, c.lb, c.cord, c.kd_xy, c.kd_z, c.kd_zp
+    iyz, izx, ixy = iy - iz, iz - ix, ix - iy
+    cos, sin = math.cos, math.sin
+
+    def deriv(
+        s: State, u1: float, u2: float, u3: float, u4: float, wx: float, wy: float, wz: float
+    ) -> list[float]:
+        _, _, z, ph, th, ps, zp, vx, vy, vz, p, q, r, vzp = s
+        cph, sph, cth, sth, cps, sps = cos(ph), sin(ph), cos(th), sin(th), cos(ps), sin(ps)
+        stretch = z - zp - lb
+        fs = kp * stretch + cp * (vz - vzp)
+        if cord and (stretch <= 0.0 or fs < 0.0):
+            fs = 0.0
+        rx, ry, rz, rzp = vx - wx, vy - wy, vz - wz, vzp - wz
+        return [
+            vx,
+            vy,
+            vz,
+            p,
+            q,
+            r,
+            vzp,
+            ((cph * sth * cps + sps * sph) * u1 - kxy * rx * abs(rx)) / mt,
+            ((cph * sth * sps - sph * cps) * u1 - kxy * ry * abs(ry)) / mt,
+            (cph * cth * u1 - fs - kz * rz * abs(rz)) / m - g,
+            (iyz * q * r + u2) / ix,
+            (izx * r * p + u3) / iy,
+            (ixy * p * q + u4) / iz,
+            (fs - kzp * rzp * abs(rzp)) / mp - g,
+        ]
+
+    return deriv
+
+
+def rk4_step(
+    c: PlantConstants | None,
+    s: State,
+    dt: float,
+    u: tuple[float, float, float, float],
+    wind: tuple[float, float, float],
+    deriv=None,
+) -> State:
+    """One classical Runge-Kutta step of length dt (s) with inputs and air velocity held.
+
+    ``deriv`` (from ``make_derivative``) avoids rebuilding the specialised derivative on every call.
+    """
+    f = deriv if deriv is not None else make_derivative(c)  # type: ignore[arg-type]
+    u1, u2, u3, u4 = u
+    wx, wy, wz = wind
+    h = 0.5 * dt
+    k1 = f(s, u1, u2, u3, u4, wx, wy, wz)
+    k2 = f([a + h * b for a, b in zip(s, k1, strict=True)], u1, u2, u3, u4, wx, wy, wz)
+    k3 = f([a + h * b for a, b in zip(s, k2, strict=True)], u1, u2, u3, u4, wx, wy, wz)
+    k4 = f([a + dt * b for a, b in zip(s, k3, strict=True)], u1, u2, u3, u4, wx, wy, wz)
+    d6 = dt / 6.0
+    return [
+        a + d6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)
+    ]
+
+
+def hover_state(
+    p: PlantParams, pos_m: tuple[float, float, float] = (0.0, 0.0, 0.0), yaw_rad: float = 0.0
+) -> State:
+    """The static hover equilibrium: payload at z - l_b - m_p g / k_p, all rates zero."""
+    x, y, z = pos_m
+    zp = z - p.payload.rest_length_m - p.payload.sag_m(p.body.g_m_s2)
+    return [x, y, z, 0.0, 0.0, yaw_rad, zp] + [0.0] * 7
+
+
+def hover_thrust_n(p: PlantParams) -> float:
+    """Collective thrust (N) that holds the hover equilibrium: (m + m_p) g."""
+    return (p.body.mass_kg + p.payload.mass_kg) * p.body.g_m_s2
+
+
+def mechanical_energy_j(c: PlantConstants, s: State) -> float:
+    """Kinetic + gravitational + spring energy (J); conserved by the free, undamped, drag-free plant."""
+    kin = 0.5 * c.mt * (s[IVX] ** 2 + s[IVY] ** 2) + 0.5 * c.m * s[IVZ] ** 2 + 0.5 * c.mp * s[IVZP] ** 2
+    rot = 0.5 * (c.ix * s[IP] ** 2 + c.iy * s[IQ] ** 2 + c.iz * s[IR] ** 2)
+    stretch = s[IZ] - s[IZP] - c.lb
+    spring = 0.5 * c.kp * stretch**2 if (not c.cord or stretch > 0.0) else 0.0
+    return kin + rot + c.g * (c.m * s[IZ] + c.mp * s[IZP]) + spring
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+class Plant:
+    """The plant with actuator limits and lag; advances in fixed steps of ``params.dt_s``."""
+
+    def __init__(self, params: PlantParams, state: State | None = None) -> None:
+        self.params = params
+        self.c = PlantConstants.from_params(params)
+        self.deriv = make_derivative(self.c)
+        self.dt_s = params.dt_s
+        self.state: State = list(state) if state is not None else hover_state(params)
+        hover = hover_thrust_n(params)
+        self.u_act: tuple[float, float, float, float] = (hover, 0.0, 0.0, 0.0)
+        act = params.actuator
+        self._lag_alpha = 1.0 - math.exp(-self.dt_s / act.lag_s) if act.lag_s > 0.0 else 1.0
+        self.slack_events = 0
+        self._slack = False
+
+    def saturate(self, u: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        """Commanded thrust and torques clipped to the actuator limits."""
+        a = self.params.actuator
+        return (
+            _clip(u[0], a.thrust_min_n, a.thrust_max_n),
+            _clip(u[1], -a.torque_max_rp_n_m, a.torque_max_rp_n_m),
+            _clip(u[2], -a.torque_max_rp_n_m, a.torque_max_rp_n_m),
+            _clip(u[3], -a.torque_max_yaw_n_m, a.torque_max_yaw_n_m),
+        )
+
+    def step(self, u_cmd: tuple[float, float, float, float], wind: tuple[float, float, float]) -> State:
+        """Advance one physics step with the command (after limits and lag) and the air velocity held."""
+        target = self.saturate(u_cmd)
+        al = self._lag_alpha
+        if al < 1.0:
+            ua = self.u_act
+            target = (
+                ua[0] + al * (target[0] - ua[0]),
+                ua[1] + al * (target[1] - ua[1]),
+                ua[2] + al * (target[2] - ua[2]),
+                ua[3] + al * (target[3] - ua[3]),
+            )
+        self.u_act = target
+        self.state = rk4_step(None, self.state, self.dt_s, target, wind, self.deriv)
+        if self.c.cord:
+            slack = self.state[IZ] - self.state[IZP] - self.c.lb <= 0.0
+            if slack and not self._slack:
+                self.slack_events += 1
+            self._slack = slack
+        return self.state

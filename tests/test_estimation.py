@@ -1,0 +1,157 @@
+"""Estimators and laws: accuracy against truth, convergence, the paper's law as written, and the limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.estimators import PayloadKalman, ReducedOrderObserver, observer_gain
+from companion.laws import CorrectionLimiter, PaperLaw
+from companion.model import LawParams, load_config
+from companion.pipeline import CompanionPipeline
+from mission.metrics import metrics_from_log
+from mission.simulate import RunSpec, run_one
+from mission.waypoints import load_mission
+from sitl.params import load_scenario
+from sitl.reference import RefSample
+from sitl.sim import run
+
+GUST_MARGIN_S = 2.0
+
+
+def _errors_in_and_out_of_gust(log) -> tuple[float, float]:
+    sc = log.scenario
+    t = log["frame_t"]
+    e = log["diag_zp_hat_m"] - log["frame_zp"]
+    inside = (t >= sc.gust.t_on_s) & (t <= sc.gust.t_off_s + GUST_MARGIN_S)
+    ok = np.isfinite(e)
+    rms = lambda x: float(np.sqrt(np.mean(x**2)))  # noqa: E731
+    return rms(e[ok & ~inside]), rms(e[ok & inside])
+
+
+@pytest.fixture(scope="module")
+def case1_runs():
+    """One case-1 flight (ideal sensors) per estimator with the improved law, shared by several tests."""
+    sc = load_scenario("case1")
+    ref = load_mission(sc.mission).to_trajectory()
+    cfg = load_config("case1", sensors="ideal")
+    logs = {}
+    for est in ("kalman", "observer"):
+        logs[est] = run(sc, ref, seed=1, companion=CompanionPipeline(cfg, ref, "off", est))
+    return logs
+
+
+def test_kalman_accuracy_in_and_out_of_gust(case1_runs) -> None:
+    out, inside = _errors_in_and_out_of_gust(case1_runs["kalman"])
+    assert out <= 0.003
+    assert inside <= 0.02
+
+
+def test_paper_observer_is_exact_outside_the_gust_and_biased_inside(case1_runs) -> None:
+    """The RDO has no model of the gust force on the UAV: it reads it as spring force (docs/estimation.md)."""
+    out, inside = _errors_in_and_out_of_gust(case1_runs["observer"])
+    assert out <= 0.003
+    k_out, k_in = _errors_in_and_out_of_gust(case1_runs["kalman"])
+    assert inside > k_in  # what the extended state buys
+
+
+def test_observer_gain_places_well_damped_poles() -> None:
+    cfg = load_config("case1")
+    obs = ReducedOrderObserver(cfg.model, cfg.observer)
+    assert np.all(obs.poles.real < -5.0)
+    zeta = -obs.poles.real / np.abs(obs.poles)
+    assert np.all(zeta > 0.5)
+    # only the vz column of L is non-zero: the 12-output observer reduces exactly to the vertical channel
+    assert np.allclose(observer_gain(cfg.model, cfg.observer)[:, 1], 0.0)
+
+
+@pytest.mark.parametrize("kind", ["kalman", "observer"])
+def test_converges_from_a_wrong_initial_estimate(kind: str) -> None:
+    sc = load_scenario("case1")
+    ref = load_mission(sc.mission).to_trajectory()
+    cfg = load_config("case1", sensors="ideal")
+    pipe = CompanionPipeline(cfg, ref, "off", kind, initial_zp_offset_m=0.15)
+    log = run(sc, ref, seed=1, companion=pipe, duration_s=8.0)
+    e = np.abs(log["diag_zp_hat_m"] - log["frame_zp"])
+    t = log["frame_t"]
+    assert e[0] > 0.1  # it really started wrong
+    assert np.max(e[t > 5.0]) < 0.003
+
+
+def test_kalman_beats_observer_with_realistic_sensors() -> None:
+    recs = {
+        est: run_one(RunSpec("case1", "off", 2, sensors="realistic", estimator=est))
+        for est in ("kalman", "observer")
+    }
+    assert recs["kalman"]["observer_rms_m"] < recs["observer"]["observer_rms_m"]
+
+
+def test_kalman_handles_out_of_order_and_missing_samples() -> None:
+    cfg = load_config("case1", sensors="ideal")
+    kf = PayloadKalman(cfg.model, cfg.kalman)
+    from sitl.telemetry import Telemetry
+
+    m = cfg.model
+    hang = -m.rest_length_m - m.sag_m
+    g = m.g_m_s2
+    base = dict(
+        pos_m=(0.0, 0.0, 0.0), vel_m_s=(0.0, 0.0, 0.0), accel_m_s2=(0.0, 0.0, g), thrust_n=m.total_mass_kg * g
+    )
+    t_samples = [0.0, 0.01, 0.03, 0.02, 0.05]  # 0.04 missing, 0.02 arrives after 0.03
+    for ts in t_samples:
+        est = kf.update(
+            Telemetry(t_s=ts + 0.01, pos_t_s=ts, vel_t_s=ts, accel_t_s=ts, thrust_t_s=ts, att_t_s=ts, **base)
+        )
+        assert est is not None and math.isfinite(est.zp_m)
+    assert kf.late_samples >= 1
+    assert est.zp_m == pytest.approx(hang, abs=1e-3)
+
+
+def test_paper_law_as_written() -> None:
+    cfg = load_config("case1")
+    law = PaperLaw(cfg.model, cfg.law)
+    from companion.estimators import Estimate
+
+    ref = RefSample((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0)
+    est = Estimate(0.0, zp_m=10.0 - 0.2 - 0.3, vzp_m_s=0.0, z_m=10.0, vz_m_s=0.0)
+    tgt = law.target(0.0, ref, est)
+    # d_est = z_p_hat - (z_d - l_b) = -0.3: the setpoint rises by gamma * 0.3
+    assert law.d_est_m == pytest.approx(-0.3)
+    assert tgt.pos_m[2] == pytest.approx(10.0 + 0.2 * 0.3)
+    assert tgt.vel_m_s == (0.0, 0.0, 0.0) and tgt.acc_m_s2 == (0.0, 0.0, 0.0)
+
+
+def test_correction_limiter_bounds_magnitude_and_rate() -> None:
+    p = LawParams(max_dz_m=0.1, max_dz_rate_m_s=1.0, max_dvz_m_s=0.5, max_daz_m_s2=2.0)
+    lim = CorrectionLimiter(p)
+    assert lim(0.0, 5.0, -5.0, 50.0) == (0.1, -0.5, 2.0)  # first call: magnitude only
+    dz, _, _ = lim(0.01, -5.0, 0.0, 0.0)
+    assert dz == pytest.approx(0.1 - 0.01)  # at most 1 m/s of change
+
+
+@pytest.mark.parametrize("name", ["case1", "case2"])
+def test_improved_beats_off_on_iae_dyn_and_acceleration(name: str) -> None:
+    off = run_one(RunSpec(name, "off", 1))
+    imp = run_one(RunSpec(name, "improved", 1))
+    assert imp["iae_dyn_m_s"] < 0.7 * off["iae_dyn_m_s"]
+    assert imp["payload_acc_rms_m_s2"] < 0.8 * off["payload_acc_rms_m_s2"]
+    assert imp["uav_track_rms_m"] <= 2.0 * off["uav_track_rms_m"]
+
+
+def test_improved_is_stable_with_a_mismatched_model() -> None:
+    """The companion's nominal k_p and m_p 20 % off the plant's: still stable and still better than off."""
+    off = run_one(RunSpec("case1", "off", 1))
+    for mass, stiff in ((1.2, 0.8), (0.8, 1.2)):
+        rec = run_one(RunSpec("case1", "improved", 1, model_mass_scale=mass, model_stiffness_scale=stiff))
+        assert math.isfinite(rec["iae_dyn_m_s"]) and rec["uav_track_rms_m"] < 0.1
+        assert rec["iae_dyn_m_s"] < off["iae_dyn_m_s"]
+
+
+def test_metrics_from_truth_only(case1_runs) -> None:
+    m = metrics_from_log(case1_runs["kalman"])
+    sc = case1_runs["kalman"].scenario
+    # the printed index carries the static sag for the whole flight; the dynamic one does not
+    assert m.iae_lit_m_s > 0.8 * sc.sag_m * sc.duration_s
+    assert m.iae_dyn_m_s < 0.1 * m.iae_lit_m_s
