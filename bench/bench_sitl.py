@@ -71,7 +71,7 @@ def flight(clock_args: list[str], follow, follow_s: float) -> dict[str, float]:
                 raise TimeoutError("no heartbeat")
             c.param_set("WPNAV_SPEED_UP", 150)  # the mission's climb and descent speeds
             c.param_set("LAND_SPEED", 100)
-            return fly_lockstep(c, TELEMETRY_HZ, follow, follow_s)
+            return fly_lockstep(c, TELEMETRY_HZ, follow, follow_s, lockstep="--lockstep" in clock_args)
     finally:
         _stop(p)
 
@@ -123,10 +123,7 @@ def main() -> None:
     )
     for x in args.speedups:
         r = flight(["--speedup", f"{x:g}"], follow, follow_s)
-        print(
-            f"speedup {x:<8g}: {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall "
-            f"-> RTF {r['rtf']:.1f}x"
-        )
+        print(f"speedup {x:<8g}: {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall -> RTF {r['rtf']:.1f}x")
     j = realtime_jitter(args.jitter_s)
     print(
         f"real time, 50 Hz: {j['n']:.0f} intervals, rate {j['rate_hz']:.2f} Hz, |interval error| p50 "

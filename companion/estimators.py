@@ -278,6 +278,9 @@ class PayloadKalman:
         u_now, a_z = vertical_inputs(tel, self.model.g_m_s2)
         p = self.p
         rows: list[tuple[float, np.ndarray, float, float]] = []  # (t, H row, y - offset, variance)
+        for key, ts in (("pos", tel.pos_t_s), ("vel", tel.vel_t_s), ("acc", tel.accel_t_s)):
+            if ts < self._seen[key] - MIN_DT_S:  # older than what we already used: arrived out of order
+                self.late_samples += 1
         if tel.pos_t_s > self._seen["pos"]:
             self._seen["pos"] = tel.pos_t_s
             rows.append((tel.pos_t_s, self._e[0], tel.pos_m[2], p.pos_std_m**2))

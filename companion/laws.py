@@ -69,6 +69,21 @@ def _with_vertical(ref: RefSample, dz: float, dvz: float, daz: float) -> Target:
     return Target((x, y, z + dz), (vx, vy, vz + dvz), (ax, ay, az + daz), ref.yaw_rad, ref.yaw_rate_rad_s)
 
 
+@dataclass(slots=True)
+class LowPass:
+    """First-order low-pass of time constant tau_s, started at its first input (no start-up transient)."""
+
+    tau_s: float
+    y: float = math.nan
+
+    def __call__(self, x: float, dt: float) -> float:
+        if not math.isfinite(self.y):
+            self.y = x
+        elif dt > 0.0:
+            self.y += (x - self.y) * (1.0 - math.exp(-dt / self.tau_s))
+        return self.y
+
+
 class OffLaw:
     """No attenuation: the mission reference as the target."""
 
@@ -114,6 +129,8 @@ class ImprovedLaw:
         self.reference = reference
         self.limit = CorrectionLimiter(p)
         self.force = CommandFilter(p.force_filter_omega_rad_s, 1.0)
+        self.f_washout = LowPass(p.washout_s)
+        self.comp_washout = LowPass(p.washout_s)
         self.c_active = 2.0 * p.damping_ratio * math.sqrt(model.stiffness_n_m * model.payload_mass_kg)
         self.t_s = -math.inf
         self.d_est_m = 0.0
@@ -138,6 +155,12 @@ class ImprovedLaw:
         f, df, ddf = (
             self.force.update(est.gust_force_n, dt) if dt > 0.0 else (self.force.x, self.force.dx, 0.0)
         )
+        # washout: the static part of the estimated force is the model's mismatch (a wrong k_p or m_p shows up
+        # as a constant "gust"), not something to act on; the slow part of a gust is the autopilot's job
+        f_raw, df_raw = f, df
+        f_slow = self.f_washout(f, dt)
+        df -= (f - f_slow) / self.p.washout_s
+        f -= f_slow
         azd, vzd = ref.acc[2], ref.vel[2]
         jerk, snap = self._ref_derivatives(t_s, azd)
         kd_u, kd_p = m.drag_k
@@ -150,16 +173,18 @@ class ImprovedLaw:
         dvz = (mp * jerk - df_pay) / k
         daz = (mp * snap - beta * ddf) / k
         # active damping of the estimated deviation, through the UAV's height
+        # (the estimated payload acceleration uses the whole force estimate, static part included)
         xi_d = est.vzp_m_s - vzd
-        xi_dd = (est.spring_force_n + f_pay) / mp - g - azd
-        xi_ddd = (k * (est.vz_m_s - est.vzp_m_s) + df_pay) / mp - jerk
+        xi_dd = (est.spring_force_n + beta * f_raw - kd_p * vzd * abs(vzd)) / mp - g - azd
+        xi_ddd = (k * (est.vz_m_s - est.vzp_m_s) + beta * df_raw - 2.0 * kd_p * abs(vzd) * azd) / mp - jerk
         gain = self.c_active / k
         dz -= gain * xi_d
         dvz -= gain * xi_dd
         daz -= gain * xi_ddd
         # force feed-forward: the thrust carries the spring force and cancels the other forces on the UAV
         a_uav = azd + daz
-        daz += (est.spring_force_n - f_uav - mp * (g + a_uav)) / m.total_mass_kg
+        comp = (est.spring_force_n - f_uav - mp * (g + a_uav)) / m.total_mass_kg
+        daz += comp - self.comp_washout(comp, dt)
         # the companion's own stiff height loop on the UAV's deviation from the target it commands, at the
         # frame rate, through the acceleration (the autopilot's loop with Table 2 gains is slow)
         w = self.p.track_omega_rad_s

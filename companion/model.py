@@ -106,6 +106,8 @@ class LawParams:
     track_omega_rad_s: float = 8.0
     """Bandwidth of the companion's own height-tracking loop in the acceleration target (0 = none)."""
     track_zeta: float = 0.7
+    washout_s: float = 5.0
+    """Time constant of the washout that keeps the static part of the force estimates out of the law."""
     force_filter_omega_rad_s: float = 15.0
     """Bandwidth of the filter that gives the gust-force estimate its derivatives."""
     ref_diff_step_s: float = 0.02

@@ -224,10 +224,7 @@ def test_rejected_commands_params_missions_and_garbage(start_sitl) -> None:
                 1, 1, M.MAV_FRAME_LOCAL_NED, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 0, 10.0
             )
         )
-        assert (
-            c.recv_match("COMMAND_ACK", lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF).result
-            == M.MAV_RESULT_DENIED
-        )
+        assert c.recv_match("COMMAND_ACK", lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_DENIED
         assert c.set_mode(M.COPTER_MODE_LAND) == ACCEPTED
         assert c.arm() == M.MAV_RESULT_FAILED
         assert "not armable" in c.latest["STATUSTEXT"].text
@@ -250,9 +247,7 @@ def test_rejected_commands_params_missions_and_garbage(start_sitl) -> None:
         bad = c.param_set("SIM_PLD_MASS", 99.0)
         assert bad.param_value == pytest.approx(0.5) and "out of range" in c.latest["STATUSTEXT"].text
         c.send(M.MAVLink_param_request_read_message(1, 1, b"SIM_PLD_MASS", -1))
-        assert c.recv_match(
-            "PARAM_VALUE", lambda m: m.param_id == "SIM_PLD_MASS"
-        ).param_value == pytest.approx(0.5)
+        assert c.recv_match("PARAM_VALUE", lambda m: m.param_id == "SIM_PLD_MASS").param_value == pytest.approx(0.5)
         # pre-arm check on parameters
         assert c.param_set("MOT_THST_MAX_N", 20.0).param_value == 20.0
         assert c.arm() == M.MAV_RESULT_FAILED and "PreArm" in c.latest["STATUSTEXT"].text
@@ -291,6 +286,9 @@ def test_rejected_commands_params_missions_and_garbage(start_sitl) -> None:
         for junk in (b"\xfd\x09garbage", b"\xfe" * 300, bytes(range(256)), b""):
             sock.sendto(junk, c.peer)
         sock.close()
+        nan = math.nan
+        for cmd in (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_DO_SET_MODE):
+            c.send(M.MAVLink_command_long_message(1, 1, cmd, 0, nan, nan, nan, nan, nan, nan, nan))
         c.send(M.MAVLink_command_long_message(7, 1, M.MAV_CMD_USER_1, 0, 0, 0, 0, 0, 0, 0, 0))  # other system
         assert c.set_mode(M.COPTER_MODE_GUIDED) == ACCEPTED
         c.position_target(0, MASK_VEL, vel=(math.nan, 0.0, 0.0))
@@ -415,9 +413,7 @@ def test_lockstep_runs_are_identical(start_sitl, tmp_path: Path) -> None:
     for run in range(2):
         port = free_udp_port()
         log = tmp_path / f"truth{run}.csv"
-        p = start_sitl(
-            "--lockstep", "--sensors", "realistic", "--seed", "3", *_out(port), "--truth-log", str(log)
-        )
+        p = start_sitl("--lockstep", "--sensors", "realistic", "--seed", "3", *_out(port), "--truth-log", str(log))
         with MavClient(port) as c:
             stats = fly_lockstep(c, 50.0, follow, 4.0)
         p.terminate()
@@ -435,11 +431,7 @@ def test_guided_frames_and_masks_as_arducopter() -> None:
 
     texts: list[str] = []
     c = Copter(ParamState(load_scenario("case1"), FlightConfig()), 0, lambda _sev, text: texts.append(text))
-    assert (
-        c.set_mode(M.COPTER_MODE_GUIDED) == ACCEPTED
-        and c.arm() == ACCEPTED
-        and c.request_takeoff(10) == ACCEPTED
-    )
+    assert c.set_mode(M.COPTER_MODE_GUIDED) == ACCEPTED and c.arm() == ACCEPTED and c.request_takeoff(10) == ACCEPTED
     now = 0
     while c.landed_state != M.MAV_LANDED_STATE_IN_AIR:
         c.step(now)
@@ -449,9 +441,7 @@ def test_guided_frames_and_masks_as_arducopter() -> None:
     yaw_ned = -yaw_world
     held = lambda: c.vehicle.autopilot.held.target  # noqa: E731
 
-    def send(
-        frame: int, mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), yaw=0.0
-    ) -> int:
+    def send(frame: int, mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), yaw=0.0) -> int:
         return c.guided_target(GuidedTarget(frame, mask, pos, vel, acc, yaw, 0.0))
 
     assert send(M.MAV_FRAME_LOCAL_NED, MASK_POS, (1.0, 2.0, -3.0)) == TargetResult.APPLIED
@@ -469,10 +459,7 @@ def test_guided_frames_and_masks_as_arducopter() -> None:
     assert held().yaw_rad == pytest.approx(-0.25)
     assert send(M.MAV_FRAME_LOCAL_NED, MASK_ACC, acc=(0.0, 0.0, -1.0)) == TargetResult.APPLIED
     assert held().acc_m_s2 == pytest.approx((0.0, 0.0, 1.0))
-    assert (
-        send(M.MAV_FRAME_LOCAL_NED, MASK_POS_VEL_ACC, (0, 0, -10), (1, 0, 0), (0, 1, 0))
-        == TargetResult.APPLIED
-    )
+    assert send(M.MAV_FRAME_LOCAL_NED, MASK_POS_VEL_ACC, (0, 0, -10), (1, 0, 0), (0, 1, 0)) == TargetResult.APPLIED
     assert (held().pos_m, held().vel_m_s, held().acc_m_s2) == ((0, 0, 10), (1, 0, 0), (0, -1, 0))
     # refused as ArduCopter refuses (it then holds position): a force target, an unknown frame, NaN, no fields
     n = c.rejected_targets

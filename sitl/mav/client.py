@@ -24,6 +24,8 @@ TARGET_SYSTEM = 1
 TARGET_COMPONENT = 1
 RECV_BYTES = 65535
 LOCKSTEP_NAME = b"LOCKSTEP"
+LOCKSTEP_ON_TEXT = "Lockstep: engaged"
+"""The STATUSTEXT a ``--lockstep`` SITL sends when a client's answer engages lockstep."""
 
 
 class MavClient:
@@ -79,7 +81,7 @@ class MavClient:
             if self.peer is None:
                 self.peer = addr
             for m in self.parser.parse_buffer(data) or []:
-                if m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                     continue
                 self.latest[m.get_type()] = m
                 out.append(m)
@@ -235,13 +237,15 @@ def fly_lockstep(
     follow_s: float,
     alt_m: float = 10.0,
     timeout_s: float = 5.0,
+    lockstep: bool = True,
 ) -> dict[str, float]:
-    """A scripted GUIDED flight answering every frame (of a ``--lockstep`` SITL, or paced ones).
+    """A scripted GUIDED flight answering every frame (of a ``--lockstep`` SITL, or of a paced one).
 
-    Streams ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU and ATTITUDE_TARGET at ``stream_hz``; then GUIDED, arm,
-    take off to ``alt_m``; once in the air, ``follow`` as position+velocity+acceleration targets for
-    ``follow_s``; then LAND until disarmed. Every decision is taken on a frame, so the flight is reproducible.
-    Returns wall and simulation times of the flight (from the first answered frame to the disarm).
+    Streams ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU and ATTITUDE_TARGET at ``stream_hz``; with ``lockstep``,
+    answers until the SITL says lockstep is engaged; then GUIDED, arm, take off to ``alt_m``; once in the air,
+    ``follow`` as position + velocity + acceleration targets for ``follow_s``; then LAND until disarmed. Every
+    decision is taken on a frame, so a lockstep flight is reproducible. Returns the wall and simulation times
+    from the arming frame to the disarm.
     """
     if client.wait_heartbeat(timeout_s) is None:
         raise TimeoutError("no heartbeat from the vehicle")
@@ -253,18 +257,23 @@ def fly_lockstep(
     ):
         client.set_message_interval(mid, stream_hz)
     client.set_message_interval(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, stream_hz)  # the frame marker
-    client.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0)
-    phase = "start"
+    # decisions are taken on frames, so what they read must come every frame (a slower stream's phase is tied
+    # to the boot clock, not to the flight)
+    client.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, stream_hz)
+    phase = "sync" if lockstep else "start"
     t_follow_ms = 0
     wall0 = time.perf_counter()
     first_ms = last_ms = -1
     frames = 0
     for frame_ms, msgs in client.frames(timeout_s):
-        frames += 1
-        if first_ms < 0:
+        if phase == "start" and first_ms < 0:
             first_ms, wall0 = frame_ms, time.perf_counter()
+        frames += first_ms >= 0
         last_ms = frame_ms
-        if phase == "start":
+        if phase == "sync":  # command only once the vehicle waits for us
+            if any(m.get_type() == "STATUSTEXT" and m.text == LOCKSTEP_ON_TEXT for m in msgs):
+                phase = "start"
+        elif phase == "start":
             ok = (client.set_mode(mavlink.COPTER_MODE_GUIDED), client.arm(), client.takeoff(alt_m))
             if ok != (mavlink.MAV_RESULT_ACCEPTED,) * 3:
                 raise RuntimeError(f"GUIDED/arm/takeoff refused: {ok}")

@@ -251,9 +251,7 @@ class Copter:
         out = []
         hover_n = (sc.plant.body.mass_kg + sc.plant.payload.mass_kg) * sc.plant.body.g_m_s2
         if sc.plant.actuator.thrust_max_n <= hover_n:
-            out.append(
-                f"MOT_THST_MAX_N {sc.plant.actuator.thrust_max_n:g} N below hover thrust {hover_n:.1f} N"
-            )
+            out.append(f"MOT_THST_MAX_N {sc.plant.actuator.thrust_max_n:g} N below hover thrust {hover_n:.1f} N")
         if sc.gust.enabled and sc.gust.t_off_s < sc.gust.t_on_s:
             out.append("SIM_GUST_OFF before SIM_GUST_ON")
         return out
@@ -320,11 +318,7 @@ class Copter:
         pos_ig, vel_ig, acc_ig = bool(m & POS_IGNORE), bool(m & VEL_IGNORE), bool(m & ACC_IGNORE)
         ok = g.frame in LOCAL_FRAMES and not (m & FORCE_SET and not acc_ig)
         ok = ok and (pos_ig or _finite(g.pos)) and (vel_ig or _finite(g.vel)) and (acc_ig or _finite(g.acc))
-        ok = (
-            ok
-            and (m & YAW_IGNORE or math.isfinite(g.yaw))
-            and (m & YAW_RATE_IGNORE or math.isfinite(g.yaw_rate))
-        )
+        ok = ok and (m & YAW_IGNORE or math.isfinite(g.yaw)) and (m & YAW_RATE_IGNORE or math.isfinite(g.yaw_rate))
         ok = ok and not (pos_ig and vel_ig and acc_ig)
         if not ok:
             self._reject()

@@ -143,7 +143,7 @@ class Link:
             _reset_parser(p)
         good = []
         for m in msgs:
-            if isinstance(m, mavlink.MAVLink_bad_data) or m.get_type() in ("BAD_DATA", "UNKNOWN"):
+            if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                 self.rx_errors += 1
                 continue
             good.append(m)
@@ -186,9 +186,7 @@ class LinkSet:
                 except OSError as exc:
                     s.close()
                     if exc.errno == errno.EADDRINUSE:
-                        raise PortInUseError(
-                            exc.errno, f"cannot listen on {ep}: address already in use"
-                        ) from exc
+                        raise PortInUseError(exc.errno, f"cannot listen on {ep}: address already in use") from exc
                     raise
                 self._in_socks[s] = ep
             for ep in outs:

@@ -74,9 +74,7 @@ _GU = "scenario.gust."
 PARAMS: tuple[ParamSpec, ...] = tuple(
     sorted(
         (
-            _spec(
-                "ARMING_CHECK", "config.arming_check", 0, 2**24, "", "pre-arm checks (0: off)", ptype=INT32
-            ),
+            _spec("ARMING_CHECK", "config.arming_check", 0, 2**24, "", "pre-arm checks (0: off)", ptype=INT32),
             _spec(
                 "DISARM_DELAY",
                 "config.disarm_delay_s",
@@ -114,9 +112,7 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
                 AT_ARM,
             ),
             _spec("SIM_ATT_NOISE", _SN + "attitude.noise_std", 0.0, 1.0, "rad", "attitude noise std", AT_ARM),
-            _spec(
-                "SIM_GUST_ENABLE", _GU + "enabled", 0, 1, "", "Dryden gust on (1) or off (0)", AT_ARM, INT8
-            ),
+            _spec("SIM_GUST_ENABLE", _GU + "enabled", 0, 1, "", "Dryden gust on (1) or off (0)", AT_ARM, INT8),
             _spec("SIM_GUST_OFF", _GU + "t_off_s", 0.0, 1e5, "s", "gust window end (flight time)", AT_ARM),
             _spec("SIM_GUST_ON", _GU + "t_on_s", 0.0, 1e5, "s", "gust window start (flight time)", AT_ARM),
             _spec("SIM_GUST_RAMP", _GU + "ramp_s", 0.0, 100.0, "s", "gust on/off ramp", AT_ARM),
@@ -150,9 +146,7 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
             _spec("SIM_PLD_LEN", _PL + "payload.rest_length_m", 0.01, 10.0, "m", "attachment rest length"),
             _spec("SIM_PLD_MASS", _PL + "payload.mass_kg", 0.01, 10.0, "kg", "payload mass"),
             _spec("SIM_POS_NOISE", _SN + "position.noise_std", 0.0, 10.0, "m", "position noise std", AT_ARM),
-            _spec(
-                "SIM_RATE_NOISE", _SN + "rates.noise_std", 0.0, 10.0, "rad/s", "body-rate noise std", AT_ARM
-            ),
+            _spec("SIM_RATE_NOISE", _SN + "rates.noise_std", 0.0, 10.0, "rad/s", "body-rate noise std", AT_ARM),
             _spec(
                 "SIM_SNS_LAT",
                 tuple(_SN + f"{c}.latency_s" for c in _CHANNELS),
@@ -163,9 +157,7 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
                 AT_ARM,
             ),
             _spec("SIM_UAV_MASS", _PL + "body.mass_kg", 0.1, 50.0, "kg", "quadrotor mass (without payload)"),
-            _spec(
-                "SIM_VEL_NOISE", _SN + "velocity.noise_std", 0.0, 10.0, "m/s", "velocity noise std", AT_ARM
-            ),
+            _spec("SIM_VEL_NOISE", _SN + "velocity.noise_std", 0.0, 10.0, "m/s", "velocity noise std", AT_ARM),
             _spec("WPNAV_SPEED_UP", "config.wpnav_speed_up_cm_s", 10, 1000, "cm/s", "takeoff climb speed"),
         ),
         key=lambda s: s.name,

@@ -47,7 +47,8 @@ HEARTBEAT_US = 1_000_000
 MAX_LAG_S = 0.1
 """Real-time pacing that falls further behind than this resynchronises instead of bursting."""
 STATUSTEXT_LEN = 50
-RESULT = mavlink
+LOCKSTEP_ON_TEXT = "Lockstep: engaged"
+LOCKSTEP_OFF_TEXT = "Lockstep: no answer, real time"
 TRUTH_COLUMNS = (
     "flight",
     "t_s",
@@ -144,6 +145,7 @@ class SitlServer:
         self.stop = False
         self.missions: dict[int, list[tuple]] = {}
         self.answers = 0
+        self.bad_messages = 0
         self.fallbacks = 0
         self.locked = False
         self.latest_frame_ms = -1
@@ -221,7 +223,7 @@ class SitlServer:
                 if frame:
                     self._wait_answer(now // 1000)
             else:
-                self._pace(now + tick_us)
+                self._pace(now + tick_us, frame)
             c.step(now)
             self.now_us = now + tick_us
 
@@ -295,20 +297,23 @@ class SitlServer:
             )
             self.truth_link.flush()
 
-    def _pace(self, next_us: int) -> None:
-        """Handle input until the wall clock reaches the time of simulation time ``next_us``."""
+    def _pace(self, next_us: int, frame: bool) -> None:
+        """Sleep until the wall clock reaches simulation time ``next_us``, handling input as it arrives.
+
+        Input is also read on every frame, so a run that cannot keep up still hears its clients.
+        """
         speed = 1.0 if self.opts.lockstep else self.opts.speedup
         target = self._wall_ref + (next_us - self._sim_ref_us) * 1e-6 / speed
-        while not self.stop:
+        if frame:
             self._poll_input()
+        while not self.stop and not (self.opts.lockstep and self.locked):
             now = time.perf_counter()
             if now >= target:
                 if now - target > MAX_LAG_S:
                     self._wall_ref, self._sim_ref_us = now, next_us
                 return
-            if self.opts.lockstep and self.locked:
-                return
-            self.links.wait(target - now)
+            if self.links.wait(target - now):
+                self._poll_input()
 
     def _poll_input(self, answer_ms: int | None = None) -> bool:
         """Handle every waiting datagram; with ``answer_ms``, stop after the one that answers that frame."""
@@ -332,7 +337,7 @@ class SitlServer:
                 self.locked = False
                 self.fallbacks += 1
                 self._wall_ref, self._sim_ref_us = time.perf_counter(), self.now_us
-                self.log("lockstep: no answer, pacing in real time")
+                self._notify(mavlink.MAV_SEVERITY_WARNING, LOCKSTEP_OFF_TEXT)
                 return
             self.links.wait(remaining)
 
@@ -344,11 +349,16 @@ class SitlServer:
             return False
         fn = self._handlers.get(m.get_type())
         if fn is not None:
-            fn(link, m)
+            try:
+                fn(link, m)
+            except (ValueError, OverflowError, TypeError, IndexError) as exc:  # e.g. a NaN where an int goes
+                self.bad_messages += 1
+                self.log(f"ignored {m.get_type()} from {link.name}: {exc}")
         if self.opts.lockstep and getattr(m, "time_boot_ms", None) == self.latest_frame_ms >= 0:
             self.answers += 1
             if not self.locked:
                 self.locked = True
+                self._notify(mavlink.MAV_SEVERITY_INFO, LOCKSTEP_ON_TEXT)
             return True
         return False
 
@@ -366,16 +376,10 @@ class SitlServer:
         )
 
     def _ack(self, link: Link, command: int, result: int, m: Any) -> None:
-        link.queue(
-            mavlink.MAVLink_command_ack_message(
-                command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
-            )
-        )
+        link.queue(mavlink.MAVLink_command_ack_message(command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
 
     def _on_command_long(self, link: Link, m: Any) -> None:
-        self._command(
-            link, m, m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7), None
-        )
+        self._command(link, m, m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7), None)
 
     def _on_command_int(self, link: Link, m: Any) -> None:
         self._command(link, m, m.command, (m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z), m.frame)
@@ -390,8 +394,6 @@ class SitlServer:
                 result = c.arm(force)
             elif p[0] == 0.0:
                 result = c.disarm(force)
-            else:
-                result = mavlink.MAV_RESULT_DENIED
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             if round(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result = c.set_mode(round(p[1]))
@@ -432,11 +434,7 @@ class SitlServer:
 
     def _set_message_interval(self, link: Link, mid: int, interval_us: float) -> int:
         if mid == ID_HEARTBEAT:
-            return (
-                mavlink.MAV_RESULT_ACCEPTED
-                if interval_us in (0.0, HEARTBEAT_US)
-                else mavlink.MAV_RESULT_DENIED
-            )
+            return mavlink.MAV_RESULT_ACCEPTED if interval_us in (0.0, HEARTBEAT_US) else mavlink.MAV_RESULT_DENIED
         if mid not in STREAMABLE or not math.isfinite(interval_us):
             return mavlink.MAV_RESULT_FAILED
         iv = DEFAULT_INTERVAL_US.get(mid, -1) if interval_us == 0.0 else round(interval_us)
@@ -523,9 +521,7 @@ class SitlServer:
             self._mission_ack(link, m, mavlink.MAV_MISSION_ACCEPTED, mt)
             return
         link.state.upload = (mt, m.count, [])
-        link.queue(
-            mavlink.MAVLink_mission_request_int_message(m.get_srcSystem(), m.get_srcComponent(), 0, mt)
-        )
+        link.queue(mavlink.MAVLink_mission_request_int_message(m.get_srcSystem(), m.get_srcComponent(), 0, mt))
 
     def _on_mission_item(self, link: Link, m: Any) -> None:
         up = link.state.upload
@@ -535,23 +531,17 @@ class SitlServer:
         _, count, items = up
         if m.seq != len(items):
             link.queue(
-                mavlink.MAVLink_mission_request_int_message(
-                    m.get_srcSystem(), m.get_srcComponent(), len(items), mt
-                )
+                mavlink.MAVLink_mission_request_int_message(m.get_srcSystem(), m.get_srcComponent(), len(items), mt)
             )
             return
         x, y = m.x, m.y
         if m.get_type() == "MISSION_ITEM":
             scale = 1e7 if m.frame in GLOBAL_FRAMES else LOCAL_XY_SCALE
             x, y = round(x * scale), round(y * scale)
-        items.append(
-            (m.frame, m.command, m.current, m.autocontinue, m.param1, m.param2, m.param3, m.param4, x, y, m.z)
-        )
+        items.append((m.frame, m.command, m.current, m.autocontinue, m.param1, m.param2, m.param3, m.param4, x, y, m.z))
         if len(items) < count:
             link.queue(
-                mavlink.MAVLink_mission_request_int_message(
-                    m.get_srcSystem(), m.get_srcComponent(), len(items), mt
-                )
+                mavlink.MAVLink_mission_request_int_message(m.get_srcSystem(), m.get_srcComponent(), len(items), mt)
             )
             return
         self.missions[mt] = items

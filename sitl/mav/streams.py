@@ -197,9 +197,7 @@ class MessageBuilder:
         )
 
     def system_time(self, snap: Snapshot) -> Any:
-        return mavlink.MAVLink_system_time_message(
-            SIM_EPOCH_UNIX_US + snap.now_us, (snap.now_us // 1000) & UINT32
-        )
+        return mavlink.MAVLink_system_time_message(SIM_EPOCH_UNIX_US + snap.now_us, (snap.now_us // 1000) & UINT32)
 
     def timesync_request(self, snap: Snapshot) -> Any:
         return mavlink.MAVLink_timesync_message(0, snap.now_us * 1000)
@@ -326,9 +324,7 @@ class MessageBuilder:
         )
 
     def extended_sys_state(self, snap: Snapshot) -> Any:
-        return mavlink.MAVLink_extended_sys_state_message(
-            mavlink.MAV_VTOL_STATE_UNDEFINED, self.copter.landed_state
-        )
+        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, self.copter.landed_state)
 
     def autopilot_version(self, snap: Snapshot) -> Any:
         return mavlink.MAVLink_autopilot_version_message(
