@@ -14,6 +14,8 @@ $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
 	$(VPY) -m pip install --quiet -e '.[test]'
+	# MAVProxy for the interop tests, without its ~1.5 GB of GUI dependencies (headless use only)
+	$(VPY) -m pip install --quiet --no-deps 'mavproxy>=1.8'
 	touch $(STAMP)
 
 venv: $(STAMP)

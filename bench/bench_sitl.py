@@ -13,7 +13,9 @@ pymavlink client (``sitl.mav.client``) on loopback UDP:
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import re
 import subprocess
 import sys
 import time
@@ -54,16 +56,21 @@ def _sitl(*args: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "sitl", "--out", f"udpout:127.0.0.1:{PORT}", *args],
         cwd=ROOT,
-        stdout=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        text=True,
     )
 
 
-def _stop(p: subprocess.Popen) -> None:
+def _stop(p: subprocess.Popen) -> float:
+    """Stop the SITL; the CPU time (s) of its loop, from its exit summary."""
     p.terminate()
-    p.wait(10)
+    out, _ = p.communicate(timeout=10)
+    m = re.search(r"loop cpu ([0-9.]+) s", out or "")
+    return float(m.group(1)) if m else math.nan
 
 
 def flight(clock_args: list[str], follow, follow_s: float) -> dict[str, float]:
+    """One flight, with the CPU time of the SITL loop and of the client (less sensitive to other load)."""
     p = _sitl(*clock_args)
     try:
         with MavClient(PORT) as c:
@@ -71,9 +78,13 @@ def flight(clock_args: list[str], follow, follow_s: float) -> dict[str, float]:
                 raise TimeoutError("no heartbeat")
             c.param_set("WPNAV_SPEED_UP", 150)  # the mission's climb and descent speeds
             c.param_set("LAND_SPEED", 100)
-            return fly_lockstep(c, TELEMETRY_HZ, follow, follow_s, lockstep="--lockstep" in clock_args)
+            cpu0 = time.process_time()
+            r = fly_lockstep(c, TELEMETRY_HZ, follow, follow_s, lockstep="--lockstep" in clock_args)
+            r["client_cpu_s"] = time.process_time() - cpu0
     finally:
-        _stop(p)
+        sitl_cpu = _stop(p)
+    r["sitl_cpu_s"] = sitl_cpu
+    return r
 
 
 def realtime_jitter(seconds: float) -> dict[str, float]:
@@ -117,13 +128,21 @@ def main() -> None:
         follow_s, args.jitter_s = 20.0, 10.0
     print(f"five-stage flight: takeoff, {follow_s:.1f} s of reference, LAND; telemetry {TELEMETRY_HZ:g} Hz")
     r = flight(["--lockstep"], follow, follow_s)
+    n = r["frames"]
     print(
         f"lockstep        : {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall -> RTF {r['rtf']:.1f}x "
-        f"({r['frames']:.0f} frames answered, {1e6 * r['wall_s'] / r['frames']:.0f} us/frame)"
+        f"({n:.0f} frames answered, {1e6 * r['wall_s'] / n:.0f} us/frame)"
+    )
+    print(
+        f"  cpu per frame : SITL loop {1e6 * r['sitl_cpu_s'] / n:.0f} us (whole run), client "
+        f"{1e6 * r['client_cpu_s'] / n:.0f} us; the rest of the wall time is waiting (UDP wake-ups, other load)"
     )
     for x in args.speedups:
         r = flight(["--speedup", f"{x:g}"], follow, follow_s)
-        print(f"speedup {x:<8g}: {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall -> RTF {r['rtf']:.1f}x")
+        print(
+            f"speedup {x:<8g}: {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall -> RTF {r['rtf']:.1f}x "
+            f"(SITL loop cpu {r['sitl_cpu_s']:.2f} s)"
+        )
     j = realtime_jitter(args.jitter_s)
     print(
         f"real time, 50 Hz: {j['n']:.0f} intervals, rate {j['rate_hz']:.2f} Hz, |interval error| p50 "

@@ -310,7 +310,7 @@ class PayloadKalman:
             r_mat = np.diag([r[3] for r in group])
             self.kf.update(y, R=r_mat, H=h)
             innov = np.atleast_1d(self.kf.y)
-            self.nis = float(innov @ np.linalg.solve(np.atleast_2d(self.kf.S), innov))
+            self.nis = float(innov @ np.atleast_2d(self.kf.SI) @ innov)
             if self.nis > p.innovation_gate:
                 self.outliers += 1
         if math.isfinite(tel.accel_t_s):

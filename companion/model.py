@@ -134,8 +134,9 @@ def load_config(
 ) -> CompanionConfig:
     """A companion configuration by package name (``case1``) or TOML path; ``extends`` inherits another.
 
-    ``sensors`` layers ``sensors_<profile>.toml`` on top: what the companion assumes about the noise of the
-    autopilot it is connected to (the companion's belief, not the SITL's setting).
+    ``sensors`` layers ``sensors_<profile>.toml`` underneath: what the companion assumes about the noise of the
+    autopilot it is connected to (the companion's belief, not the SITL's setting); values the named
+    configuration sets itself win.
     """
 
     def read(n: str) -> tuple[dict[str, Any], str]:
@@ -154,8 +155,8 @@ def load_config(
     while "extends" in data:
         parent, _ = read(data.pop("extends"))
         data = merge_tables(parent, data)
-    if sensors:
-        data = merge_tables(data, read(f"sensors_{sensors}")[0])
+    if sensors:  # the sensor profile's assumptions first: a named configuration may override them
+        data = merge_tables(read(f"sensors_{sensors}")[0], data)
     if overrides:
         data = merge_tables(data, overrides)
     return build_dataclass(CompanionConfig, data, where)

@@ -74,6 +74,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
         "companion_config": cfg_name,
         "slack_events": int(log.meta["slack_events"]),
     }
+    rec.update(estimate_error_split(log))
     if spec.model_mass_scale != 1.0 or spec.model_stiffness_scale != 1.0:
         rec["model_mass_scale"], rec["model_stiffness_scale"] = (
             spec.model_mass_scale,
@@ -86,6 +87,23 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
             "rest_length_m": np.array(sc.plant.payload.rest_length_m),
         }
     return rec
+
+
+GUST_TAIL_S = 2.0
+"""The gust's effect on the estimate outlasts its window by about the payload's settling; counted as 'gust'."""
+
+
+def estimate_error_split(log) -> dict[str, float]:
+    """RMS of the payload estimate's error outside and inside the gust window (+ GUST_TAIL_S), from truth."""
+    g = log.scenario.gust
+    t, zp_hat, zp = log.arrays.get("frame_t"), log.arrays.get("diag_zp_hat_m"), log.arrays.get("frame_zp")
+    if t is None or zp_hat is None or zp is None:
+        return {}
+    e = zp_hat - zp
+    ok = np.isfinite(e)
+    inside = (t >= g.t_on_s) & (t <= g.t_off_s + GUST_TAIL_S) if g.enabled else np.zeros_like(ok)
+    rms = lambda m: float(np.sqrt(np.mean(e[m] ** 2))) if m.any() else float("nan")  # noqa: E731
+    return {"observer_rms_calm_m": rms(ok & ~inside), "observer_rms_gust_m": rms(ok & inside)}
 
 
 def default_workers() -> int:

@@ -154,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         server.run()
     finally:
         server.close()
+        print(f"{PROG}: {server.summary()}", flush=True)
     return 0
 
 

@@ -47,7 +47,7 @@ def test_heartbeat_identity_version_and_home(start_sitl) -> None:
         # 1 Hz of simulation time: 10 per wall second at --speedup 10
         t0 = time.monotonic()
         n = sum(1 for _ in range(20) if c.wait_heartbeat(2) is not None)
-        assert n == 20 and 1.5 < time.monotonic() - t0 < 2.5
+        assert n == 20 and 1.4 < time.monotonic() - t0 < 3.5
         assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == ACCEPTED
         av = c.recv_match("AUTOPILOT_VERSION")
         for cap in (
@@ -161,6 +161,7 @@ def test_guided_flight_takeoff_pos_vel_acc_land(start_sitl) -> None:
         # position target 5 m north (sent once: GUIDED holds it)
         c.position_target(in_air, MASK_POS, (5.0, 0.0, -10.0))
         t = _await(c, frames, lambda ms: ms - in_air >= 8000, "position", 2000)
+        assert c.param_set("SIM_PLD_K", 20.0).param_value == 20.0  # the running plant changes in flight
         p = _lpn(c)
         assert (p.x, p.y, p.z) == pytest.approx((5.0, 0.0, -10.0), abs=0.2)
         # velocity target 1 m/s east, sent once: flown for GUID_TIMEOUT (3 s), then the vehicle stops

@@ -282,6 +282,7 @@ def fly_lockstep(
             st = client.latest.get("EXTENDED_SYS_STATE")
             if st is not None and st.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR:
                 phase, t_follow_ms = "follow", frame_ms
+                client.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 0)  # not needed any more
         elif phase == "follow":
             t = (frame_ms - t_follow_ms) / 1000.0
             if t >= follow_s:

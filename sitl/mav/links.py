@@ -28,8 +28,57 @@ SOCKET_BUFFER_BYTES = 1 << 20
 MAX_DATAGRAMS_PER_POLL = 256
 """Datagrams read from one socket per poll, so one flooding peer cannot starve the simulation."""
 KINDS = ("udpout", "udpin")
+KIND_ALIASES = {"udp": "udpin"}
+"""pymavlink reads ``udp:HOST:PORT`` as ``udpin``."""
 TLOG_STAMP = struct.Struct(">Q")
 _HEADER_LEN = mavlink.HEADER_LEN_V1 + 2
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
+_CRC_INIT = 0xFFFF
+
+
+def _crc(data: bytes) -> int:
+    """CRC-16/MCRF4XX of MAVLink (fastcrc's when pymavlink found it, else pymavlink's own)."""
+    fast = getattr(mavlink, "mcrf4xx", None)
+    return fast(data, _CRC_INIT) if fast is not None else mavlink.x25crc(data).crc
+
+
+@dataclass(frozen=True, slots=True)
+class Packed:
+    """A message whose payload is packed once; each link frames it with its own sequence number."""
+
+    msg_id: int
+    crc_extra: int
+    payload: bytes
+
+
+class PayloadPacker:
+    """Packs the payload of one pymavlink message type from its constructor arguments (MAVLink 2 truncated).
+
+    The hot telemetry messages go through this instead of pymavlink's ``pack``, which rebuilds a header
+    object and copies the packet several times per message; the bytes on the wire are the same.
+    """
+
+    __slots__ = ("_fields", "_struct", "msg_id", "crc_extra")
+
+    def __init__(self, cls: Any) -> None:
+        names = list(cls.fieldnames)
+        self._fields = tuple((names.index(f), n) for f, n in zip(cls.ordered_fieldnames, cls.array_lengths,
+                                                                  strict=True))
+        self._struct = cls.unpacker
+        self.msg_id = cls.id
+        self.crc_extra = cls.crc_extra
+
+    def __call__(self, *args: Any) -> Packed:
+        vals: list[Any] = []
+        for i, n in self._fields:
+            if n:
+                vals.extend(args[i])
+            else:
+                vals.append(args[i])
+        payload = self._struct.pack(*vals).rstrip(b"\0") or b"\0"
+        return Packed(self.msg_id, self.crc_extra, payload)
 
 
 class EndpointError(ValueError):
@@ -49,6 +98,7 @@ class Endpoint:
     @classmethod
     def parse(cls, text: str) -> Endpoint:
         kind, _, rest = text.partition(":")
+        kind = KIND_ALIASES.get(kind, kind)
         host, _, port = rest.rpartition(":")
         if kind not in KINDS or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
             raise EndpointError(f"bad endpoint {text!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
@@ -109,9 +159,17 @@ class Link:
         """Whatever the server keeps per link (stream schedules, protocol state)."""
 
     def queue(self, msg: Any) -> None:
-        """Pack ``msg`` with this link's sequence number and add it to the pending datagram."""
+        """Pack ``msg`` (a pymavlink message or ``Packed``) with this link's sequence number, add it to the
+        pending datagram."""
         enc = self.enc
-        buf = msg.pack(enc)
+        if type(msg) is Packed:
+            mid = msg.msg_id
+            head = _V2_HEADER.pack(_MAGIC_V2, len(msg.payload), 0, 0, enc.seq, SYSTEM_ID, COMPONENT_ID, mid & 0xFFFF,
+                                   mid >> 16)
+            body = head + msg.payload
+            buf = body + _CRC.pack(_crc(body[1:] + bytes((msg.crc_extra,))))
+        else:
+            buf = msg.pack(enc)
         enc.seq = (enc.seq + 1) & 0xFF
         if len(self.out) + len(buf) > MAX_DATAGRAM_BYTES and self.out:
             self.flush()

@@ -44,6 +44,8 @@ from sitl.params import Scenario
 from sitl.plant import IPHI, IPSI, ITHETA, IVX, IVY, IVZ, IX, IY, IZ
 
 HEARTBEAT_US = 1_000_000
+WAIT_SLICE_S = 0.1
+"""Longest single sleep of a lockstep wait, so a signal stops the process promptly."""
 MAX_LAG_S = 0.1
 """Real-time pacing that falls further behind than this resynchronises instead of bursting."""
 STATUSTEXT_LEN = 50
@@ -145,6 +147,7 @@ class SitlServer:
         self.stop = False
         self.missions: dict[int, list[tuple]] = {}
         self.answers = 0
+        self.cpu_s = 0.0
         self.bad_messages = 0
         self.fallbacks = 0
         self.locked = False
@@ -213,6 +216,21 @@ class SitlServer:
         tick_us, frame_us = c.tick_us, c.frame_us
         end_us = None if opts.duration_s is None else round(opts.duration_s * 1e6)
         self._wall_ref, self._sim_ref_us = time.perf_counter(), self.now_us
+        cpu0 = time.process_time()
+        try:
+            self._loop(c, tick_us, frame_us, end_us)
+        finally:
+            self.cpu_s += time.process_time() - cpu0
+
+    def summary(self) -> str:
+        """One line of run statistics (printed at exit)."""
+        rx_err = sum(link.rx_errors for link in self.links.links)
+        return (f"stopped at {self.now_us / 1e6:.2f} s; loop cpu {self.cpu_s:.3f} s; {self.copter.flight} flight(s); "
+                f"lockstep answers {self.answers}, fallbacks {self.fallbacks}; bad datagrams {rx_err}, "
+                f"bad messages {self.bad_messages}, rejected targets {self.copter.rejected_targets}")
+
+    def _loop(self, c: Copter, tick_us: int, frame_us: int, end_us: int | None) -> None:
+        opts = self.opts
         while not self.stop:
             now = self.now_us
             frame = now % frame_us == 0
@@ -339,7 +357,7 @@ class SitlServer:
                 self._wall_ref, self._sim_ref_us = time.perf_counter(), self.now_us
                 self._notify(mavlink.MAV_SEVERITY_WARNING, LOCKSTEP_OFF_TEXT)
                 return
-            self.links.wait(remaining)
+            self.links.wait(min(remaining, WAIT_SLICE_S))
 
     # ------------------------------------------------------------------ input
     def _handle(self, link: Link, m: Any) -> bool:

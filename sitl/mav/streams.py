@@ -20,6 +20,7 @@ from typing import Any
 from sitl.frames import body_flu_to_frd, euler_world_to_ned, world_to_ned
 from sitl.mav import mavlink
 from sitl.mav.copter import BRAKE, GUIDED, Copter
+from sitl.mav.links import PayloadPacker
 from sitl.telemetry import Telemetry
 
 EARTH_RADIUS_M = 6378137.0
@@ -99,6 +100,14 @@ REQUESTABLE = frozenset({*STREAMABLE, ID_HEARTBEAT, ID_AUTOPILOT_VERSION})
 """Messages that MAV_CMD_REQUEST_MESSAGE sends once."""
 DEFAULT_INTERVAL_US: dict[int, int] = {}
 """Rates a link starts with (and 'default' of SET_MESSAGE_INTERVAL): none, as ArduCopter with SRn_ = 0."""
+
+
+_ATTITUDE = PayloadPacker(mavlink.MAVLink_attitude_message)
+_LOCAL_POSITION_NED = PayloadPacker(mavlink.MAVLink_local_position_ned_message)
+_GLOBAL_POSITION_INT = PayloadPacker(mavlink.MAVLink_global_position_int_message)
+_HIGHRES_IMU = PayloadPacker(mavlink.MAVLink_highres_imu_message)
+_ATTITUDE_TARGET = PayloadPacker(mavlink.MAVLink_attitude_target_message)
+_SYSTEM_TIME = PayloadPacker(mavlink.MAVLink_system_time_message)
 
 
 def _q_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -197,7 +206,7 @@ class MessageBuilder:
         )
 
     def system_time(self, snap: Snapshot) -> Any:
-        return mavlink.MAVLink_system_time_message(SIM_EPOCH_UNIX_US + snap.now_us, (snap.now_us // 1000) & UINT32)
+        return _SYSTEM_TIME(SIM_EPOCH_UNIX_US + snap.now_us, (snap.now_us // 1000) & UINT32)
 
     def timesync_request(self, snap: Snapshot) -> Any:
         return mavlink.MAVLink_timesync_message(0, snap.now_us * 1000)
@@ -206,13 +215,13 @@ class MessageBuilder:
         t = snap.tel
         roll, pitch, yaw = euler_world_to_ned(*t.att_rad)
         p, q, r = body_flu_to_frd(*t.rates_rad_s)
-        return mavlink.MAVLink_attitude_message(snap.ms(t.att_t_s), roll, pitch, yaw, p, q, r)
+        return _ATTITUDE(snap.ms(t.att_t_s), roll, pitch, yaw, p, q, r)
 
     def local_position_ned(self, snap: Snapshot) -> Any:
         t = snap.tel
         x, y, z = world_to_ned(*t.pos_m)
         vx, vy, vz = world_to_ned(*t.vel_m_s)
-        return mavlink.MAVLink_local_position_ned_message(snap.ms(t.pos_t_s), x, y, z, vx, vy, vz)
+        return _LOCAL_POSITION_NED(snap.ms(t.pos_t_s), x, y, z, vx, vy, vz)
 
     def global_position_int(self, snap: Snapshot) -> Any:
         t = snap.tel
@@ -220,7 +229,7 @@ class MessageBuilder:
         vx, vy, vz = world_to_ned(*t.vel_m_s)
         yaw = euler_world_to_ned(*t.att_rad)[2]
         hdg = round(math.degrees(yaw) * 100) % 36000
-        return mavlink.MAVLink_global_position_int_message(
+        return _GLOBAL_POSITION_INT(
             snap.ms(t.pos_t_s), lat, lon, alt, rel, _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), hdg
         )
 
@@ -264,7 +273,7 @@ class MessageBuilder:
     def attitude_target(self, snap: Snapshot) -> Any:
         t = snap.tel
         q = _q_from_euler(*euler_world_to_ned(*self.copter.vehicle.autopilot.last_att_cmd))
-        return mavlink.MAVLink_attitude_target_message(
+        return _ATTITUDE_TARGET(
             snap.ms(t.thrust_t_s), ATT_TARGET_RATES_IGNORED, q, 0.0, 0.0, 0.0, self._thrust_norm(t.thrust_n)
         )
 
@@ -298,7 +307,7 @@ class MessageBuilder:
         t = snap.tel
         ax, ay, az = body_flu_to_frd(*t.accel_m_s2)
         gx, gy, gz = body_flu_to_frd(*t.gyro_rad_s)
-        return mavlink.MAVLink_highres_imu_message(
+        return _HIGHRES_IMU(
             snap.us(t.accel_t_s),
             ax,
             ay,

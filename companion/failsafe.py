@@ -1,0 +1,103 @@
+"""The companion's failsafe decisions, as pure logic: no sockets, no clocks (times are passed in).
+
+- stale telemetry: no new LOCAL_POSITION_NED sample for more than ``stale_s`` of frame time (or of wall time
+  when frames stop coming too) -> stop correcting and hold;
+- estimator divergence: the estimate is not finite, or the payload estimate is further than ``zp_bound_m`` from
+  the hanging position of the companion's own model for ``zp_bound_frames`` frames, or the median NIS over the
+  last ``nis_window_frames`` frames exceeds ``nis_limit`` -> attenuation off;
+- link: no autopilot HEARTBEAT for ``heartbeat_timeout_s`` of wall time, or SYSTEM_TIME going backwards by more
+  than ``reboot_backstep_ms`` (the autopilot rebooted) -> reconnect.
+
+Why a windowed NIS median and not the Kalman filter's own gate: the filter's assumed measurement noise is tiny
+(the ``ideal`` profile), so single-frame NIS values of 10^3..10^4 are normal inside a gust; a median over 2 s
+stays below 600 in every nominal case 1 flight and only a filter that has lost the payload stays above 10^4.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from companion.estimators import Estimate
+from companion.model import NominalModel
+
+
+@dataclass(frozen=True)
+class FailsafeParams:
+    stale_s: float = 0.5
+    """Age (s) of the latest position sample beyond which telemetry is stale."""
+    heartbeat_timeout_s: float = 3.0
+    """Wall time (s) without an autopilot HEARTBEAT that counts as a lost link."""
+    reboot_backstep_ms: int = 1000
+    """SYSTEM_TIME going back by more than this (ms) is a reboot (loopback UDP does not reorder that much)."""
+    nis_limit: float = 1.0e4
+    """Median NIS over the window above which the estimator is declared diverged."""
+    nis_window_frames: int = 200
+    zp_bound_m: float = 2.0
+    """Payload estimate further than this (m) from the model's hanging position: diverged (a 2 m stretch of a
+    15 N/m attachment is a 30 N pull, far beyond anything the vehicle can do to a 0.44 kg payload)."""
+    zp_bound_frames: int = 10
+
+
+def position_stale(frame_s: float, pos_t_s: float, stale_s: float) -> bool:
+    """Whether the latest position sample (time ``pos_t_s``) is too old at frame time ``frame_s``."""
+    return not math.isfinite(pos_t_s) or frame_s - pos_t_s > stale_s
+
+
+class DivergenceMonitor:
+    """Watches the estimates; ``update`` returns the reason the first time the estimator is declared diverged."""
+
+    def __init__(self, params: FailsafeParams, model: NominalModel) -> None:
+        self.p = params
+        self.hang_m = model.rest_length_m + model.sag_m
+        self._nis: deque[float] = deque(maxlen=max(1, params.nis_window_frames))
+        self._far = 0
+        self.tripped = False
+        self.reason = ""
+
+    def update(self, est: Estimate | None) -> str | None:
+        if est is None or self.tripped:
+            return None
+        reason = None
+        if not all(math.isfinite(v) for v in (est.zp_m, est.vzp_m_s, est.z_m)):
+            reason = "estimate not finite"
+        else:
+            dev = est.zp_m - (est.z_m - self.hang_m)
+            self._far = self._far + 1 if abs(dev) > self.p.zp_bound_m else 0
+            if self._far >= self.p.zp_bound_frames:
+                reason = f"payload estimate {dev:+.2f} m from its hanging position (bound {self.p.zp_bound_m} m)"
+            if math.isfinite(est.nis):
+                self._nis.append(est.nis)
+            if reason is None and len(self._nis) == self._nis.maxlen:
+                med = sorted(self._nis)[len(self._nis) // 2]
+                if med > self.p.nis_limit:
+                    reason = f"median NIS {med:.0f} over {len(self._nis)} frames above {self.p.nis_limit:g}"
+        if reason is not None:
+            self.tripped, self.reason = True, reason
+        return reason
+
+
+class LinkWatch:
+    """Heartbeat timeout and reboot detection on the autopilot's messages (times passed in)."""
+
+    def __init__(self, params: FailsafeParams) -> None:
+        self.p = params
+        self.last_heartbeat_s: float | None = None
+        self.last_frame_ms: int | None = None
+
+    def heartbeat(self, wall_s: float) -> None:
+        self.last_heartbeat_s = wall_s
+
+    def frame(self, frame_ms: int) -> bool:
+        """Record a SYSTEM_TIME; True if it went backwards (a reboot)."""
+        back = self.last_frame_ms is not None and frame_ms + self.p.reboot_backstep_ms < self.last_frame_ms
+        self.last_frame_ms = frame_ms
+        return back
+
+    def lost(self, wall_s: float) -> bool:
+        return self.last_heartbeat_s is not None and wall_s - self.last_heartbeat_s > self.p.heartbeat_timeout_s
+
+    def reset(self) -> None:
+        self.last_heartbeat_s = None
+        self.last_frame_ms = None

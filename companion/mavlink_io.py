@@ -1,0 +1,307 @@
+"""The companion's MAVLink edge: one UDP endpoint (pymavlink notation) and the message <-> type translation.
+
+``MavlinkLink`` owns the socket: it parses each datagram on its own (a datagram never continues in the next),
+counts and drops what does not parse, and remembers where each system/component last sent from, so replies go
+to the autopilot and not to whoever else writes to our port. The functions below it are pure: MAVLink messages
+(NED, body FRD, ms/µs of boot time) in, ``sitl.telemetry`` types (z-up world, body FLU, seconds) out, and back.
+Every frame conversion goes through ``sitl.frames``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import select
+import socket
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 only if set before its import
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from sitl.frames import body_frd_to_flu, euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned  # noqa: E402
+from sitl.telemetry import Target, Telemetry  # noqa: E402
+
+KINDS = ("udpin", "udpout")
+ALIASES = {"udp": "udpin"}
+"""pymavlink reads ``udp:HOST:PORT`` as ``udpin``."""
+RECV_BYTES = 65535
+SOCKET_BUFFER_BYTES = 1 << 20
+MAX_DATAGRAMS_PER_POLL = 512
+MS_PER_S = 1000.0
+US_PER_S = 1e6
+STATUSTEXT_LEN = 50
+LOCKSTEP_NAME = b"LOCKSTEP"
+_HEADER_LEN = mavlink.HEADER_LEN_V1 + 2
+
+TELEMETRY_TYPES = ("ATTITUDE", "LOCAL_POSITION_NED", "HIGHRES_IMU", "ATTITUDE_TARGET")
+"""The four streams a ``Telemetry`` frame is built from."""
+
+_POS_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+_VEL_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)
+_ACC_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+MASK_POS_VEL_ACC_YAW = 0
+"""Position, velocity, acceleration, yaw and yaw rate all used (force bit clear)."""
+MASK_POS_YAW = _VEL_IGNORE | _ACC_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+"""A position hold with a heading."""
+_ = _POS_IGNORE
+
+
+class EndpointError(ValueError):
+    """An endpoint that is not ``udpin:HOST:PORT`` or ``udpout:HOST:PORT``."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    kind: str
+    host: str
+    port: int
+
+    @classmethod
+    def parse(cls, text: str) -> Endpoint:
+        kind, _, rest = text.partition(":")
+        kind = ALIASES.get(kind, kind)
+        host, _, port = rest.rpartition(":")
+        if kind not in KINDS or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise EndpointError(f"bad endpoint {text!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+        if kind == "udpout" and int(port) == 0:
+            raise EndpointError(f"bad endpoint {text!r}: udpout needs a port")
+        return cls(kind, host, int(port))
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def _reset_parser(p: Any) -> None:
+    """Forget a partial packet: a UDP datagram never continues in the next one."""
+    p.buf = bytearray()
+    p.buf_index = 0
+    p.expected_length = _HEADER_LEN
+    p.have_prefix_error = False
+
+
+class MavlinkLink:
+    """One UDP endpoint. ``udpin`` binds HOST:PORT and answers whoever the caller says is the peer;
+    ``udpout`` sends to HOST:PORT from an ephemeral port (where the replies come back).
+
+    Every message returned by ``poll`` carries ``rx_s`` (perf_counter at its datagram's arrival) and
+    ``rx_addr``.
+    """
+
+    def __init__(self, endpoint: Endpoint, system_id: int, component_id: int) -> None:
+        self.endpoint = endpoint
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+            with contextlib.suppress(OSError):
+                self.sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
+        try:
+            if endpoint.kind == "udpin":
+                self.sock.bind((endpoint.host, endpoint.port))
+            else:
+                self.sock.bind(("", 0))
+        except OSError:
+            self.sock.close()
+            raise
+        self.sock.setblocking(False)
+        self.peer: tuple[str, int] | None = (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
+        self.enc = mavlink.MAVLink(None, system_id, component_id)
+        self.parser = mavlink.MAVLink(None, 0, 0)
+        self.parser.robust_parsing = True
+        self.addr_of: dict[tuple[int, int], tuple[str, int]] = {}
+        """Where each (system, component) last sent from."""
+        self.rx_datagrams = 0
+        self.rx_messages = 0
+        self.bad_datagrams = 0
+        self.tx_messages = 0
+        self.tx_errors = 0
+
+    @property
+    def local_port(self) -> int:
+        return int(self.sock.getsockname()[1])
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def poll(self, timeout_s: float) -> list[Any]:
+        """Every message waiting now, waiting up to ``timeout_s`` for the first datagram."""
+        try:
+            r, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        except InterruptedError:
+            return []
+        out: list[Any] = []
+        if not r:
+            return out
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, addr = self.sock.recvfrom(RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP port unreachable reported on a udpout socket
+                continue
+            self._parse(data, addr, time.perf_counter(), out)
+        return out
+
+    def _parse(self, data: bytes, addr: tuple[str, int], rx_s: float, out: list[Any]) -> None:
+        self.rx_datagrams += 1
+        p = self.parser
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - a garbage datagram must never stop the companion
+            self.bad_datagrams += 1
+            _reset_parser(p)
+            return
+        bad = p.buf_len() > 0
+        if bad:
+            _reset_parser(p)
+        for m in msgs:
+            if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
+                bad = True
+                continue
+            m.rx_s = rx_s
+            m.rx_addr = addr
+            self.addr_of[(m.get_srcSystem(), m.get_srcComponent())] = addr
+            out.append(m)
+            self.rx_messages += 1
+        self.bad_datagrams += bad
+
+    def send(self, msg: Any) -> bool:
+        """Pack and send one message to the peer; False if there is none yet or the send failed."""
+        if self.peer is None:
+            return False
+        buf = msg.pack(self.enc)
+        self.enc.seq = (self.enc.seq + 1) & 0xFF
+        try:
+            self.sock.sendto(buf, self.peer)
+        except OSError:
+            self.tx_errors += 1
+            return False
+        self.tx_messages += 1
+        return True
+
+
+# ---------------------------------------------------------------- pure translation
+def ms_to_s(ms: int) -> float:
+    return ms / MS_PER_S
+
+
+def telemetry_from(frame_ms: int, latest: Mapping[str, Any], thrust_max_n: float) -> Telemetry:
+    """A ``Telemetry`` frame from the latest ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU and ATTITUDE_TARGET.
+
+    Each quantity keeps its own sample time (time_boot_ms / time_usec); a stream not heard yet has -inf.
+    """
+    kw: dict[str, Any] = {"t_s": ms_to_s(frame_ms)}
+    lp = latest.get("LOCAL_POSITION_NED")
+    if lp is not None:
+        t = ms_to_s(lp.time_boot_ms)
+        kw.update(pos_m=ned_to_world(lp.x, lp.y, lp.z), pos_t_s=t, vel_m_s=ned_to_world(lp.vx, lp.vy, lp.vz), vel_t_s=t)
+    att = latest.get("ATTITUDE")
+    if att is not None:
+        t = ms_to_s(att.time_boot_ms)
+        kw.update(
+            att_rad=euler_ned_to_world(att.roll, att.pitch, att.yaw),
+            att_t_s=t,
+            rates_rad_s=body_frd_to_flu(att.rollspeed, att.pitchspeed, att.yawspeed),
+            rates_t_s=t,
+        )
+    imu = latest.get("HIGHRES_IMU")
+    if imu is not None:
+        t = imu.time_usec / US_PER_S
+        kw.update(
+            accel_m_s2=body_frd_to_flu(imu.xacc, imu.yacc, imu.zacc),
+            accel_t_s=t,
+            gyro_rad_s=body_frd_to_flu(imu.xgyro, imu.ygyro, imu.zgyro),
+            gyro_t_s=t,
+        )
+    at = latest.get("ATTITUDE_TARGET")
+    if at is not None:
+        kw.update(thrust_n=at.thrust * thrust_max_n, thrust_t_s=ms_to_s(at.time_boot_ms))
+    return Telemetry(**kw)
+
+
+def position_target(frame_ms: int, target: Target, system: int, component: int) -> Any:
+    """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, position + velocity + acceleration + yaw + yaw rate)."""
+    x, y, z = world_to_ned(*target.pos_m)
+    vx, vy, vz = world_to_ned(*target.vel_m_s)
+    ax, ay, az = world_to_ned(*target.acc_m_s2)
+    yaw = euler_world_to_ned(0.0, 0.0, target.yaw_rad)[2]
+    yaw_rate = world_to_ned(0.0, 0.0, target.yaw_rate_rad_s)[2]
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        frame_ms, system, component, mavlink.MAV_FRAME_LOCAL_NED, MASK_POS_VEL_ACC_YAW,
+        x, y, z, vx, vy, vz, ax, ay, az, yaw, yaw_rate,
+    )  # fmt: skip
+
+
+def hold_target(frame_ms: int, pos_m: tuple[float, float, float], yaw_rad: float, system: int, component: int) -> Any:
+    """SET_POSITION_TARGET_LOCAL_NED holding a world position and heading (velocity/acceleration ignored)."""
+    x, y, z = world_to_ned(*pos_m)
+    yaw = euler_world_to_ned(0.0, 0.0, yaw_rad)[2]
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        frame_ms, system, component, mavlink.MAV_FRAME_LOCAL_NED, MASK_POS_YAW,
+        x, y, z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw, 0.0,
+    )  # fmt: skip
+
+
+def lockstep_answer(frame_ms: int) -> Any:
+    """Releases a lockstep frame without commanding anything."""
+    return mavlink.MAVLink_named_value_float_message(frame_ms, LOCKSTEP_NAME, 0.0)
+
+
+def heartbeat() -> Any:
+    """The companion's own HEARTBEAT: an onboard controller, not an autopilot."""
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+    )
+
+
+def statustext(severity: int, text: str) -> Any:
+    return mavlink.MAVLink_statustext_message(severity, text.encode()[:STATUSTEXT_LEN], 0, 0)
+
+
+def command_long(system: int, component: int, command: int, *params: float) -> Any:
+    p = [float(v) for v in params] + [0.0] * (7 - len(params))
+    return mavlink.MAVLink_command_long_message(system, component, command, 0, *p)
+
+
+def param_request_read(system: int, component: int, name: str) -> Any:
+    return mavlink.MAVLink_param_request_read_message(system, component, name.encode(), -1)
+
+
+def param_set(system: int, component: int, name: str, value: float) -> Any:
+    return mavlink.MAVLink_param_set_message(system, component, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+
+
+def param_name(msg: Any) -> str:
+    """PARAM_VALUE.param_id as text (pymavlink may hand it over as bytes or str)."""
+    pid = msg.param_id
+    if isinstance(pid, bytes):
+        pid = pid.decode(errors="replace")
+    return pid.rstrip("\x00")
+
+
+def text_of(msg: Any) -> str:
+    """STATUSTEXT.text as str."""
+    t = msg.text
+    if isinstance(t, bytes):
+        t = t.decode(errors="replace")
+    return t.rstrip("\x00")
+
+
+def message_interval_us(rate_hz: float) -> float:
+    """MAV_CMD_SET_MESSAGE_INTERVAL param2 for a rate (-1 disables)."""
+    return -1.0 if rate_hz <= 0 or not math.isfinite(rate_hz) else US_PER_S / rate_hz
