@@ -6,13 +6,10 @@ Loaded from TOML (``companion/configs/*.toml``); a mismatch with the simulated p
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
-from sitl.tomlconfig import ScenarioError, build_dataclass, merge_tables
+from sitl.tomlconfig import build_dataclass, merge_tables, read_toml
 
 CONFIG_PACKAGE = "companion.configs"
 
@@ -139,24 +136,9 @@ def load_config(
     configuration sets itself win.
     """
 
-    def read(n: str) -> tuple[dict[str, Any], str]:
-        p = Path(n)
-        if p.suffix == ".toml" and p.exists():
-            return tomllib.loads(p.read_text()), str(p)
-        res = resources.files(CONFIG_PACKAGE).joinpath(f"{n}.toml")
-        if not res.is_file():
-            avail = sorted(
-                q.name[:-5] for q in resources.files(CONFIG_PACKAGE).iterdir() if q.name.endswith(".toml")
-            )
-            raise ScenarioError(f"no companion config named {n!r}; available: {', '.join(avail)}")
-        return tomllib.loads(res.read_text()), f"companion/configs/{n}.toml"
-
-    data, where = read(name_or_path)
-    while "extends" in data:
-        parent, _ = read(data.pop("extends"))
-        data = merge_tables(parent, data)
+    data, where = read_toml(CONFIG_PACKAGE, name_or_path, "companion config")
     if sensors:  # the sensor profile's assumptions first: a named configuration may override them
-        data = merge_tables(read(f"sensors_{sensors}")[0], data)
+        data = merge_tables(read_toml(CONFIG_PACKAGE, f"sensors_{sensors}", "sensor assumption")[0], data)
     if overrides:
         data = merge_tables(data, overrides)
     return build_dataclass(CompanionConfig, data, where)

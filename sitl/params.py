@@ -10,10 +10,9 @@ import dataclasses
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
-from pathlib import Path
 from typing import Any
 
-from sitl.tomlconfig import ScenarioError, build_dataclass, merge_tables
+from sitl.tomlconfig import ScenarioError, build_dataclass, merge_tables, read_toml
 
 __all__ = ["ScenarioError", "Scenario", "load_scenario", "sensor_profile"]
 
@@ -190,19 +189,6 @@ class Scenario:
         return self.plant.payload.sag_m(self.plant.body.g_m_s2)
 
 
-def _read_toml(name_or_path: str) -> tuple[dict[str, Any], str]:
-    path = Path(name_or_path)
-    if path.suffix == ".toml" and path.exists():
-        return tomllib.loads(path.read_text()), str(path)
-    res = resources.files(SCENARIO_PACKAGE).joinpath(f"{name_or_path}.toml")
-    if not res.is_file():
-        avail = sorted(
-            p.name[:-5] for p in resources.files(SCENARIO_PACKAGE).iterdir() if p.name.endswith(".toml")
-        )
-        raise ScenarioError(f"no scenario named {name_or_path!r}; available: {', '.join(avail)}")
-    return tomllib.loads(res.read_text()), f"sitl/scenarios/{name_or_path}.toml"
-
-
 def sensor_profile(profile: str) -> SensorParams:
     """The named sensor profile from ``sitl/scenarios/sensor_profiles.toml`` ('ideal' or 'realistic')."""
     data = tomllib.loads(resources.files(SCENARIO_PACKAGE).joinpath("sensor_profiles.toml").read_text())
@@ -218,18 +204,12 @@ def load_scenario(
 
     A scenario may start with ``extends = "other"`` to inherit another scenario's tables.
     """
-    data, where = _read_toml(name_or_path)
-    try:
-        while "extends" in data:
-            parent, _ = _read_toml(data.pop("extends"))
-            data = merge_tables(parent, data)
-        if overrides:
-            data = merge_tables(data, overrides)
-        profile_name = sensors or data.pop("sensor_profile", "ideal")
-        data.pop("sensor_profile", None)
-        prof = dataclasses.asdict(sensor_profile(profile_name))
-        data["sensors"] = merge_tables(prof, data.get("sensors", {}))
-        data["sensors"]["profile"] = profile_name
-        return build_dataclass(Scenario, data, where)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{where}: {exc}") from exc
+    data, where = read_toml(SCENARIO_PACKAGE, name_or_path, "scenario")
+    if overrides:
+        data = merge_tables(data, overrides)
+    profile_name = sensors or data.pop("sensor_profile", "ideal")
+    data.pop("sensor_profile", None)
+    prof = dataclasses.asdict(sensor_profile(profile_name))
+    data["sensors"] = merge_tables(prof, data.get("sensors", {}))
+    data["sensors"]["profile"] = profile_name
+    return build_dataclass(Scenario, data, where)

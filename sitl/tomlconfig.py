@@ -6,8 +6,11 @@ Shared by the SITL's scenarios and the companion's configuration; it knows nothi
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 import types
 import typing
+from importlib import resources
+from pathlib import Path
 from typing import Any
 
 
@@ -68,3 +71,29 @@ def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     for k, v in over.items():
         out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+def read_toml(package: str, name_or_path: str, what: str) -> tuple[dict[str, Any], str]:
+    """A TOML file by path, or by name from ``package``'s data, with its ``extends`` chain merged in.
+
+    Returns the tables and where they came from (for error messages). ``what`` names the kind of file.
+    """
+
+    def one(n: str) -> tuple[dict[str, Any], str]:
+        path = Path(n)
+        try:
+            if path.suffix == ".toml" and path.exists():
+                return tomllib.loads(path.read_text()), str(path)
+            res = resources.files(package).joinpath(f"{n}.toml")
+            if not res.is_file():
+                avail = sorted(q.name[:-5] for q in resources.files(package).iterdir() if q.name.endswith(".toml"))
+                raise ScenarioError(f"no {what} named {n!r}; available: {', '.join(avail)}")
+            return tomllib.loads(res.read_text()), f"{package.replace('.', '/')}/{n}.toml"
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"{n}: {exc}") from exc
+
+    data, where = one(name_or_path)
+    while "extends" in data:
+        parent, _ = one(str(data.pop("extends")))
+        data = merge_tables(parent, data)
+    return data, where

@@ -1,0 +1,40 @@
+"""Scenario and configuration files: strict loading with errors that name the problem."""
+
+from __future__ import annotations
+
+import pytest
+
+from companion.model import load_config
+from sitl.params import ScenarioError, load_scenario
+
+
+def test_shipped_scenarios_load_and_differ_as_the_paper_says() -> None:
+    c1, c2, circ = load_scenario("case1"), load_scenario("case2"), load_scenario("circle")
+    assert c1.plant.payload.mass_kg == pytest.approx(0.2 * c1.plant.body.mass_kg)
+    assert c2.plant.payload.mass_kg == pytest.approx(0.125 * c2.plant.body.mass_kg)
+    assert (c1.gust.t_off_s - c1.gust.t_on_s, c2.gust.t_off_s - c2.gust.t_on_s) == (15.0, 30.0)
+    assert c2.gust.scale == pytest.approx(2**0.5 * c1.gust.scale, rel=1e-3)
+    assert circ.mission == "circle.waypoints" and c1.mission == "five_stage.waypoints"
+    assert load_scenario("case1", sensors="realistic").sensors.profile == "realistic"
+
+
+def test_unknown_key_and_wrong_type_are_named(tmp_path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('extends = "case1"\n[plant.payload]\nstifness_n_m = 3.0\n')
+    with pytest.raises(ScenarioError, match=r"plant\.payload.*stifness_n_m"):
+        load_scenario(str(bad))
+    bad.write_text('extends = "case1"\n[plant.payload]\nmass_kg = "heavy"\n')
+    with pytest.raises(ScenarioError, match=r"plant\.payload\.mass_kg: expected a number"):
+        load_scenario(str(bad))
+    bad.write_text("[plant\n")
+    with pytest.raises(ScenarioError, match="bad.toml"):
+        load_scenario(str(bad))
+    with pytest.raises(ScenarioError, match="no scenario named 'nope'"):
+        load_scenario("nope")
+
+
+def test_companion_config_is_its_own_and_layers_sensor_assumptions() -> None:
+    ideal, real = load_config("case1", sensors="ideal"), load_config("case1", sensors="realistic")
+    assert ideal.kalman.pos_std_m < real.kalman.pos_std_m
+    assert load_config("case2").model.payload_mass_kg == pytest.approx(0.275)
+    assert load_config("case1_fast", sensors="ideal").kalman.gust_force_psd > ideal.kalman.gust_force_psd
