@@ -32,6 +32,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(VPY) bench/bench_sim.py
+	$(VPY) bench/bench_sitl.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -134,7 +134,7 @@ def main() -> None:
         f"({n:.0f} frames answered, {1e6 * r['wall_s'] / n:.0f} us/frame)"
     )
     print(
-        f"  cpu per frame : SITL loop {1e6 * r['sitl_cpu_s'] / n:.0f} us (whole run), client "
+        f"  cpu per frame : SITL loop {1e6 * r['sitl_cpu_s'] / n:.0f} us (whole run, with its polling), client "
         f"{1e6 * r['client_cpu_s'] / n:.0f} us; the rest of the wall time is waiting (UDP wake-ups, other load)"
     )
     for x in args.speedups:

@@ -68,6 +68,9 @@ def test_heartbeat_identity_version_and_home(start_sitl) -> None:
 
 
 def _rate(c: MavClient, seconds: float) -> dict[str, float]:
+    """Messages per second of each type arriving over the next ``seconds`` (what was queued is dropped)."""
+    while c.poll(0.0):
+        pass
     counts: dict[str, int] = {}
     t_end = time.monotonic() + seconds
     while time.monotonic() < t_end:
@@ -475,3 +478,61 @@ def test_guided_frames_and_masks_as_arducopter() -> None:
     assert sum("bad SET_POSITION_TARGET" in t for t in texts) == 1  # throttled
     assert c.set_mode(M.COPTER_MODE_BRAKE) == ACCEPTED
     assert send(M.MAV_FRAME_LOCAL_NED, MASK_POS, here) == TargetResult.IGNORED  # not in GUIDED
+
+
+def test_fast_packed_messages_equal_pymavlink_ones() -> None:
+    """The hot telemetry messages skip pymavlink's pack: the bytes must parse to the same fields."""
+    from sitl.mav.links import Link, PayloadPacker
+
+    cases = [
+        (M.MAVLink_attitude_message, (123, 0.1, -0.2, 3.0, 0.0, 0.5, -0.25)),
+        (M.MAVLink_local_position_ned_message, (4_000_000_000, 1.0, -2.0, -10.0, 0.0, 0.0, 0.0)),
+        (M.MAVLink_global_position_int_message, (5, -220000000, -479000000, 10000, 10000, -5, 7, 0, 35999)),
+        (M.MAVLink_highres_imu_message, (2**40 + 3, 0.1, 0.2, -9.81, 0.0, 0.0, 0.01, 0, 0, 0, 0, 0, 0, 0, 63, 0)),
+        (M.MAVLink_attitude_target_message, (9, 7, (0.9, 0.1, 0.0, 0.4), 0.0, 0.0, 0.0, 0.37)),
+        (M.MAVLink_system_time_message, (1_704_067_200_000_000, 0)),
+    ]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    link = Link(sock, ("127.0.0.1", 9), "test", None)
+    parser = M.MAVLink(None, 0, 0)
+    try:
+        for seq, (cls, args) in enumerate(cases):
+            link.enc.seq = seq
+            link.queue(PayloadPacker(cls)(*args))
+            (got,) = parser.parse_buffer(bytes(link.out))
+            link.out.clear()
+            want = cls(*args)
+            assert got.get_type() == want.get_type() and got.get_seq() == seq
+            assert (got.get_srcSystem(), got.get_srcComponent()) == (1, 1)
+            for name in cls.fieldnames:
+                assert getattr(got, name) == pytest.approx(getattr(want, name), rel=1e-6), name
+    finally:
+        sock.close()
+
+
+def test_land_detector_needs_a_second_at_the_ground_not_climbing() -> None:
+    """A GUIDED climb that takes over the take-off at ground level keeps flying; a target at the ground lands."""
+    from sitl.mav.copter import Copter, GuidedTarget
+    from sitl.mav.params import FlightConfig, ParamState
+    from sitl.params import load_scenario
+
+    c = Copter(ParamState(load_scenario("case1"), FlightConfig()), 0, lambda _sev, _text: None)
+    assert (c.set_mode(M.COPTER_MODE_GUIDED), c.arm(), c.request_takeoff(10)) == (ACCEPTED,) * 3
+    now = 0
+
+    def run(seconds: float) -> None:
+        nonlocal now
+        for _ in range(round(seconds * 1e6 / c.tick_us)):
+            c.step(now)
+            now += c.tick_us
+
+    run(0.2)
+    climb = GuidedTarget(M.MAV_FRAME_LOCAL_NED, MASK_POS_VEL_ACC, (0.0, 0.0, -0.01), (0.0, 0.0, -0.2), (0, 0, 0), 0, 0)
+    c.guided_target(climb)
+    run(2.0)
+    assert c.flying and c.vehicle.plant.state[2] > 0.3
+    c.guided_target(GuidedTarget(M.MAV_FRAME_LOCAL_NED, MASK_POS, (0.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0), 0, 0))
+    run(3.0)
+    assert not c.flying and c.armed  # landed in GUIDED: disarmed after DISARM_DELAY
+    run(10.5)
+    assert not c.armed

@@ -23,6 +23,7 @@ GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 TARGET_SYSTEM = 1
 TARGET_COMPONENT = 1
 RECV_BYTES = 65535
+MAX_DATAGRAMS_PER_POLL = 64
 LOCKSTEP_NAME = b"LOCKSTEP"
 LOCKSTEP_ON_TEXT = "Lockstep: engaged"
 """The STATUSTEXT a ``--lockstep`` SITL sends when a client's answer engages lockstep."""
@@ -70,9 +71,12 @@ class MavClient:
         return out
 
     def _drain(self, out: list[Any]) -> bool:
-        """Read every waiting datagram into ``out``; whether there was any."""
+        """Read the waiting datagrams (at most ``MAX_DATAGRAMS_PER_POLL``) into ``out``; whether there was any.
+
+        Bounded, so a vehicle that sends faster than we read cannot keep us here.
+        """
         got = False
-        while True:
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 data, addr = self.sock.recvfrom(RECV_BYTES)
             except BlockingIOError:
@@ -85,6 +89,7 @@ class MavClient:
                     continue
                 self.latest[m.get_type()] = m
                 out.append(m)
+        return got
 
     def recv_match(
         self,

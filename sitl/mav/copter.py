@@ -43,7 +43,11 @@ FORCE_MAGIC = 21196
 US_PER_S = 1_000_000
 
 LAND_DETECT_Z_M = 0.05
-"""Touchdown (the ground stops the vehicle) once z (m above home) and the held target z are at most this."""
+"""Landed (the ground would hold the vehicle) once z (m above home) and the held target z are at most this,"""
+LAND_DETECT_CLIMB_M_S = 0.1
+"""... the vehicle is not climbing faster than this (m/s) and its target is not going up ..."""
+LAND_DETECT_S = 1.0
+"""... for this long (s; ArduCopter's land detector also waits 1 s)."""
 CRASH_VZ_M_S = 1.5
 """A touchdown faster than this (m/s) is reported as a hard landing."""
 REJECT_TEXT_PERIOD_US = US_PER_S
@@ -156,6 +160,7 @@ class Copter:
         self.rejected_targets = 0
         self._takeoff_yaw = 0.0
         self._ground_pose = (0.0, 0.0, 0.0, 0.0)
+        self._touchdown_t_s: float | None = None
         self._last_reject_text_us = -REJECT_TEXT_PERIOD_US
 
     # ----------------------------------------------------------------- state seen on MAVLink
@@ -405,6 +410,7 @@ class Copter:
         self._ground_pose = self._pose()
         veh.autopilot.reset_attitude_filters(s)
         self.flying = True
+        self._touchdown_t_s = None
         self.flight += 1
         self.landed_since_us = None
         self.target_kind = TargetKind.NONE
@@ -462,10 +468,17 @@ class Copter:
         t = veh.t_s
         if self.takeoff is not None:
             return
-        if s[IZ] > LAND_DETECT_Z_M or veh.autopilot.held.at(t)[0][2] > LAND_DETECT_Z_M:
+        tpos, tvel, _ = veh.autopilot.held.at(t)
+        if s[IZ] > LAND_DETECT_Z_M or tpos[2] > LAND_DETECT_Z_M or tvel[2] > 0.0 or s[IVZ] > LAND_DETECT_CLIMB_M_S:
+            self._touchdown_t_s = None
             return
-        if s[IVZ] < -CRASH_VZ_M_S:
-            self.notify(SEV_CRITICAL, f"Hard landing at {-s[IVZ]:.1f} m/s")
+        if self._touchdown_t_s is None:
+            self._touchdown_t_s = t
+            if s[IVZ] < -CRASH_VZ_M_S:
+                self.notify(SEV_CRITICAL, f"Hard landing at {-s[IVZ]:.1f} m/s")
+        if t - self._touchdown_t_s < LAND_DETECT_S:
+            return
+        self._touchdown_t_s = None
         self.flying = False
         self.landed_since_us = self.now_us + self.tick_us
         self.landing_ground_t_s = None

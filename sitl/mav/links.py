@@ -257,13 +257,13 @@ class LinkSet:
         self.sockets = [*self._out_by_sock, *self._in_socks]
         self.on_new_link: Callable[[Link], None] | None = None
 
-    def wait(self, timeout_s: float) -> bool:
-        """Block up to ``timeout_s`` until a socket is readable; True if one is."""
+    def wait(self, timeout_s: float) -> list[socket.socket]:
+        """Block up to ``timeout_s`` until a socket is readable; the readable ones."""
         try:
             r, _, _ = select.select(self.sockets, (), (), max(0.0, timeout_s))
         except InterruptedError:
-            return False
-        return bool(r)
+            return []
+        return r
 
     def _link_for(self, sock: socket.socket, addr: tuple[str, int]) -> Link:
         link = self._out_by_sock.get(sock)
@@ -279,9 +279,10 @@ class LinkSet:
                 self.on_new_link(link)
         return link
 
-    def receive(self) -> Iterator[tuple[Link, list[Any]]]:
-        """Datagrams waiting now, one (link, messages) at a time; stop iterating to leave the rest queued."""
-        for sock in self.sockets:
+    def receive(self, sockets: list[socket.socket] | None = None) -> Iterator[tuple[Link, list[Any]]]:
+        """Datagrams waiting now on ``sockets`` (default all), one (link, messages) at a time; stop iterating
+        to leave the rest queued."""
+        for sock in self.sockets if sockets is None else sockets:
             for _ in range(MAX_DATAGRAMS_PER_POLL):
                 try:
                     data, addr = sock.recvfrom(RECV_BYTES)

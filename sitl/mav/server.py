@@ -44,6 +44,10 @@ from sitl.params import Scenario
 from sitl.plant import IPHI, IPSI, ITHETA, IVX, IVY, IVZ, IX, IY, IZ
 
 HEARTBEAT_US = 1_000_000
+LOCKSTEP_SPIN_S = 0.001
+"""A lockstep wait polls this long before it sleeps (the answer usually comes sooner; waking up is slow)."""
+FRAME_SPIN_S = 0.0005
+"""Real-time pacing polls the clock for the last this-many seconds before a telemetry frame."""
 WAIT_SLICE_S = 0.1
 """Longest single sleep of a lockstep wait, so a signal stops the process promptly."""
 MAX_LAG_S = 0.1
@@ -240,10 +244,12 @@ class SitlServer:
             if opts.lockstep and self.locked:
                 if frame:
                     self._wait_answer(now // 1000)
-            else:
-                self._pace(now + tick_us, frame)
-            c.step(now)
-            self.now_us = now + tick_us
+                c.step(now)
+                self.now_us = now + tick_us
+            else:  # the physics runs while we are early, then we wait for the wall clock
+                c.step(now)
+                self.now_us = now + tick_us
+                self._pace(now + tick_us, frame, (now + tick_us) % frame_us == 0)
 
     def _emit(self, now: int, frame: bool) -> None:
         """Everything due at ``now``: heartbeat, streams, lockstep marker, truth."""
@@ -315,28 +321,36 @@ class SitlServer:
             )
             self.truth_link.flush()
 
-    def _pace(self, next_us: int, frame: bool) -> None:
+    def _pace(self, next_us: int, frame: bool, next_is_frame: bool) -> None:
         """Sleep until the wall clock reaches simulation time ``next_us``, handling input as it arrives.
 
-        Input is also read on every frame, so a run that cannot keep up still hears its clients.
+        Input is also read on every frame, so a run that cannot keep up still hears its clients. Before a
+        telemetry frame the last ``FRAME_SPIN_S`` are spent polling the clock instead of sleeping, so the frame
+        goes out on time even when waking up is slow.
         """
         speed = 1.0 if self.opts.lockstep else self.opts.speedup
         target = self._wall_ref + (next_us - self._sim_ref_us) * 1e-6 / speed
         if frame:
-            self._poll_input()
+            ready = self.links.wait(0.0)
+            if ready:
+                self._poll_input(ready)
         while not self.stop and not (self.opts.lockstep and self.locked):
             now = time.perf_counter()
             if now >= target:
                 if now - target > MAX_LAG_S:
                     self._wall_ref, self._sim_ref_us = now, next_us
                 return
-            if self.links.wait(target - now):
-                self._poll_input()
+            sleep = target - now - (FRAME_SPIN_S if next_is_frame else 0.0)
+            if sleep <= 0.0:
+                continue
+            ready = self.links.wait(sleep)
+            if ready:
+                self._poll_input(ready)
 
-    def _poll_input(self, answer_ms: int | None = None) -> bool:
-        """Handle every waiting datagram; with ``answer_ms``, stop after the one that answers that frame."""
+    def _poll_input(self, sockets: list[Any] | None = None, answer_ms: int | None = None) -> bool:
+        """Handle the waiting datagrams; with ``answer_ms``, stop after the one that answers that frame."""
         answered = False
-        for link, msgs in self.links.receive():
+        for link, msgs in self.links.receive(sockets):
             for m in msgs:
                 if self._handle(link, m):
                     answered = True
@@ -346,9 +360,13 @@ class SitlServer:
         return answered
 
     def _wait_answer(self, frame_ms: int) -> None:
-        deadline = time.perf_counter() + self.opts.lockstep_timeout_s
+        start = time.perf_counter()
+        deadline = start + self.opts.lockstep_timeout_s
+        spin_until = start + LOCKSTEP_SPIN_S
+        remaining = self.opts.lockstep_timeout_s
         while not self.stop:
-            if self._poll_input(frame_ms):
+            ready = self.links.wait(0.0 if time.perf_counter() < spin_until else min(remaining, WAIT_SLICE_S))
+            if ready and self._poll_input(ready, frame_ms):
                 return
             remaining = deadline - time.perf_counter()
             if remaining <= 0.0:
@@ -357,7 +375,6 @@ class SitlServer:
                 self._wall_ref, self._sim_ref_us = time.perf_counter(), self.now_us
                 self._notify(mavlink.MAV_SEVERITY_WARNING, LOCKSTEP_OFF_TEXT)
                 return
-            self.links.wait(min(remaining, WAIT_SLICE_S))
 
     # ------------------------------------------------------------------ input
     def _handle(self, link: Link, m: Any) -> bool:
