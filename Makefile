@@ -33,6 +33,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(VPY) bench/bench_sim.py
 	$(VPY) bench/bench_sitl.py
+	$(VPY) bench/bench_companion.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

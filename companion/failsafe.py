@@ -10,7 +10,9 @@
 
 Why a windowed NIS median and not the Kalman filter's own gate: the filter's assumed measurement noise is tiny
 (the ``ideal`` profile), so single-frame NIS values of 10^3..10^4 are normal inside a gust; a median over 2 s
-stays below 600 in every nominal case 1 flight and only a filter that has lost the payload stays above 10^4.
+stays below 470 in every nominal case 1 flight (seeds 0-4, off/paper/improved, ideal and realistic sensors; the
+payload estimate stays within 1.2 m of its hanging position there), and only a filter that has lost the
+payload stays above 10^4.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ from companion.model import NominalModel
 class FailsafeParams:
     stale_s: float = 0.5
     """Age (s) of the latest position sample beyond which telemetry is stale."""
-    heartbeat_timeout_s: float = 3.0
-    """Wall time (s) without an autopilot HEARTBEAT that counts as a lost link."""
+    heartbeat_timeout_s: float = 5.0
+    """Wall time (s) without an autopilot HEARTBEAT that counts as a lost link (ArduPilot's FS_GCS_TIMEOUT)."""
     reboot_backstep_ms: int = 1000
     """SYSTEM_TIME going back by more than this (ms) is a reboot (loopback UDP does not reorder that much)."""
     nis_limit: float = 1.0e4

@@ -41,11 +41,6 @@ _HEADER_LEN = mavlink.HEADER_LEN_V1 + 2
 TELEMETRY_TYPES = ("ATTITUDE", "LOCAL_POSITION_NED", "HIGHRES_IMU", "ATTITUDE_TARGET")
 """The four streams a ``Telemetry`` frame is built from."""
 
-_POS_IGNORE = (
-    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
-)
 _VEL_IGNORE = (
     mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
     | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
@@ -60,7 +55,6 @@ MASK_POS_VEL_ACC_YAW = 0
 """Position, velocity, acceleration, yaw and yaw rate all used (force bit clear)."""
 MASK_POS_YAW = _VEL_IGNORE | _ACC_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 """A position hold with a heading."""
-_ = _POS_IGNORE
 
 
 class EndpointError(ValueError):
@@ -130,6 +124,8 @@ class MavlinkLink:
         self.bad_datagrams = 0
         self.tx_messages = 0
         self.tx_errors = 0
+        self.last_send_s = 0.0
+        """perf_counter just before the latest sendto (the moment a setpoint leaves us)."""
 
     @property
     def local_port(self) -> int:
@@ -186,6 +182,7 @@ class MavlinkLink:
             return False
         buf = msg.pack(self.enc)
         self.enc.seq = (self.enc.seq + 1) & 0xFF
+        self.last_send_s = time.perf_counter()
         try:
             self.sock.sendto(buf, self.peer)
         except OSError:

@@ -3,11 +3,14 @@
 Examples:
     python -m mission simulate --scenario case1 --attenuation off,paper,improved --seeds 5 --json out/case1.json
     python -m mission simulate --scenario case1 --sensors realistic --plots out/plots
+    python -m mission fly --scenario case1 --attenuation off,improved --lockstep --json out/fly.json
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -17,6 +20,8 @@ from mission.report import format_table, summarize, write_json
 from mission.simulate import RunSpec, default_workers, run_many
 from mission.waypoints import MissionError, load_mission
 from sitl.params import ScenarioError, load_scenario
+
+FLY_LOG_PERIOD_S = 10.0
 
 
 def _laws(text: str) -> list[str]:
@@ -95,6 +100,95 @@ def cmd_simulate(a: argparse.Namespace) -> int:
     return 0
 
 
+def _fly_progress(quiet: bool):
+    """Progress bar over flights plus each active flight's status: one rewritten line on a terminal, else a
+    line every ``FLY_LOG_PERIOD_S`` (and at each finished flight)."""
+    t0 = time.perf_counter()
+    width = 20
+    tty = sys.stderr.isatty()
+    last = {"done": -1, "t": -math.inf}
+
+    def show(done: int, total: int, active: list[str]) -> None:
+        now = time.perf_counter()
+        if quiet or (not tty and done == last["done"] and now - last["t"] < FLY_LOG_PERIOD_S):
+            return
+        last["done"], last["t"] = done, now
+        fill = round(width * done / total)
+        line = f"[{'#' * fill}{'.' * (width - fill)}] {done}/{total} flights {now - t0:4.0f} s"
+        if active:
+            line += " | " + " | ".join(active)
+        sys.stderr.write("\r\033[K" + line if tty else line + "\n")
+        if done == total and tty:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show
+
+
+def cmd_fly(a: argparse.Namespace) -> int:
+    from mission.fly import (
+        FALLBACK_HANDOVER_M,
+        TRANSPORTS,
+        FlyError,
+        FlySpec,
+        default_runs_dir,
+        fly_many,
+        ground_start_ok,
+    )
+
+    sc = load_scenario(a.scenario, sensors=a.sensors)
+    mission = a.mission or sc.mission
+    load_mission(mission)  # a bad mission fails here, before any process starts
+    runs_dir = a.runs_dir or default_runs_dir()
+    extra = tuple(shlex.split(a.companion_args))
+    handover: float | None = None
+    if not any(x.startswith("--takeoff-handover-m") for x in extra):
+        handover = 0.0 if ground_start_ok(a.scenario, a.sensors) else FALLBACK_HANDOVER_M
+        if handover > 0.0 and not a.quiet:
+            print(f"note: the SITL declares a touchdown under GUIDED targets at ground level; its own take-off flies "
+                  f"the first {handover:g} m, so fly differs from simulate there (docs/companion.md)", file=sys.stderr)
+    specs = [
+        FlySpec(
+            scenario=a.scenario,
+            law=law,
+            seed=seed,
+            run_dir=runs_dir / f"{law}-seed{seed}",
+            mission=a.mission,
+            sensors=a.sensors,
+            lockstep=a.lockstep,
+            companion_config=a.companion_config,
+            estimator=a.estimator,
+            model_mass_scale=a.model_mass_scale,
+            model_stiffness_scale=a.model_stiffness_scale,
+            keep_log=bool(a.plots) and seed == a.first_seed,
+            takeoff_handover_m=handover,
+            companion_args=extra,
+            sitl_args=tuple(shlex.split(a.sitl_args)),
+        )
+        for law in a.attenuation
+        for seed in range(a.first_seed, a.first_seed + a.seeds)
+    ]
+    transport = TRANSPORTS[a.lockstep]
+    try:
+        runs = fly_many(specs, a.jobs, _fly_progress(a.quiet))
+    except FlyError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    title = f"{sc.name}: {sc.description} | mission {mission} | sensors {sc.sensors.profile} | {transport}"
+    print(format_table(summarize([{k: v for k, v in r.items() if k != "log"} for r in runs]), title))
+    print(f"flights in {runs_dir}")
+    if a.json:
+        write_json(a.json, sc.name, mission, transport, sc.sensors.profile, runs, runs_dir=str(runs_dir),
+                   takeoff_handover_m=handover)
+        print(f"wrote {a.json}")
+    if a.plots:
+        from mission.plots import plot_runs
+
+        files = plot_runs([r for r in runs if "log" in r], a.plots, sc.name)
+        print(f"wrote {len(files)} figures to {a.plots}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mission", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -108,7 +202,23 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--model-mass-scale", type=float, default=1.0, help="companion's payload mass x this")
     sim.add_argument("--model-stiffness-scale", type=float, default=1.0, help="companion's stiffness x this")
     sim.set_defaults(func=cmd_simulate)
-    demo = sub.add_parser("demo", help="the main job: the five-stage flight, case 1, all three laws")
+    fly = sub.add_parser("fly", help="over MAVLink: a SITL and a companion process per flight")
+    add_common(fly)
+    clock = fly.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
+                       help="SITL in lockstep with the companion (default; reproducible)")
+    clock.add_argument("--realtime", dest="lockstep", action="store_false", help="SITL paced at wall time")
+    fly.add_argument("--first-seed", type=int, default=0, help="seeds are FIRST..FIRST+N-1")
+    fly.add_argument("--jobs", type=int, default=2, help="flights at a time (each is two processes)")
+    fly.add_argument("--runs-dir", type=Path, default=None, help="run folders (default runs/fly-<timestamp>)")
+    fly.add_argument("--companion-config", default=None, help="companion model config (default: per scenario)")
+    fly.add_argument("--estimator", choices=ESTIMATORS, default=None, help="override the law's estimator")
+    fly.add_argument("--model-mass-scale", type=float, default=1.0, help="companion's payload mass x this")
+    fly.add_argument("--model-stiffness-scale", type=float, default=1.0, help="companion's stiffness x this")
+    fly.add_argument("--companion-args", default="", help="extra companion options, e.g. '--takeoff-handover-m 0'")
+    fly.add_argument("--sitl-args", default="", help="extra SITL options, e.g. '--lockstep-timeout-s 5'")
+    fly.set_defaults(func=cmd_fly)
+    demo = sub.add_parser("demo", help="the five-stage flight, case 1, all three laws, over MAVLink (lockstep)")
     demo.set_defaults(func=cmd_demo)
     demo.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
@@ -123,22 +233,28 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def cmd_demo(a: argparse.Namespace) -> int:
+    """The five-stage mission, case 1, off/paper/improved, over MAVLink in lockstep (SITL + companion processes)."""
     ns = argparse.Namespace(
         scenario="case1",
-        mission=None,
+        mission="five_stage.waypoints",
         attenuation=list(LAWS),
         seeds=1,
+        first_seed=0,
         sensors=None,
         json=Path("runs/demo/summary.json"),
         plots=Path("runs/demo/plots"),
+        runs_dir=Path("runs/demo/flights"),
         quiet=a.quiet,
-        workers=default_workers(),
+        lockstep=True,
+        jobs=2,
         companion_config=None,
         estimator=None,
         model_mass_scale=1.0,
         model_stiffness_scale=1.0,
+        companion_args="",
+        sitl_args="",
     )
-    return cmd_simulate(ns)
+    return cmd_fly(ns)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,157 @@
+"""``python -m companion`` / ``payload-companion``: the payload-attenuation daemon on a MAVLink autopilot.
+
+Example: ``python -m companion udpin:0.0.0.0:14540 --mission five_stage.waypoints --attenuation improved``.
+See ``docs/companion.md``. Exit status: 0 mission flown and landed (or stopped by SIGINT/SIGTERM), 1 internal
+error, 2 usage error or bad mission/config (``file:line: reason``, nothing is flown), 3 link lost with
+``--exit-on-link-loss``, 4 the autopilot refused GUIDED/arm/take-off or its streams, 5 flight ended after the pilot
+took over (or the vehicle disarmed in flight).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")  # before anything imports pymavlink
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from types import FrameType  # noqa: E402
+
+from companion.daemon import (  # noqa: E402
+    DEFAULT_ENDPOINT,
+    DEFAULT_HANDOVER_M,
+    EXIT_USAGE,
+    CompanionDaemon,
+    DaemonOptions,
+    JsonlLog,
+    build_plan,
+    config_for_scenario,
+)
+from companion.failsafe import FailsafeParams  # noqa: E402
+from companion.mavlink_io import Endpoint, EndpointError, MavlinkLink  # noqa: E402
+from companion.pipeline import ESTIMATORS, LAWS  # noqa: E402
+from mission.waypoints import MissionError  # noqa: E402
+from sitl.tomlconfig import ScenarioError  # noqa: E402
+
+PROG = "payload-companion"
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v) or v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v) or v < 0.0:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    fs = FailsafeParams()
+    ap = argparse.ArgumentParser(prog=PROG, description="Payload-attenuation companion for a MAVLink autopilot.")
+    ap.add_argument(
+        "endpoint",
+        nargs="?",
+        default=DEFAULT_ENDPOINT,
+        help=f"udpin:HOST:PORT (listen) or udpout:HOST:PORT (send first); default {DEFAULT_ENDPOINT}",
+    )
+    ap.add_argument("--mission", default="five_stage.waypoints", help="QGC WPL 110 file (or a shipped name)")
+    ap.add_argument("--attenuation", choices=LAWS, default="improved", help="attenuation law")
+    ap.add_argument("--estimator", choices=ESTIMATORS, default=None, help="override the law's estimator")
+    ap.add_argument("--config", default=None, help="companion config name or TOML (default: per --scenario-hint)")
+    ap.add_argument("--scenario-hint", default=None, help="pick the companion config named like this scenario")
+    ap.add_argument(
+        "--sensors", choices=("ideal", "realistic"), default="ideal", help="what the companion assumes of the noise"
+    )
+    ap.add_argument("--rate-hz", type=_positive, default=None, help="telemetry rate (default: 100 ideal, 50 realistic)")
+    ap.add_argument("--model-mass-scale", type=_positive, default=1.0, help="companion's payload mass x this")
+    ap.add_argument("--model-stiffness-scale", type=_positive, default=1.0, help="companion's stiffness x this")
+    ap.add_argument("--log", default=None, metavar="PATH", help="JSONL log of frames, estimates, targets, events")
+    ap.add_argument("--quiet", action="store_true", help="no status line or info messages")
+    ap.add_argument("--exit-on-link-loss", action="store_true", help="exit 3 when the autopilot goes silent/reboots")
+    ap.add_argument(
+        "--takeoff-handover-m",
+        type=_non_negative,
+        default=DEFAULT_HANDOVER_M,
+        help="reference height above home at which the companion takes over from the autopilot's take-off",
+    )
+    ap.add_argument("--system-id", type=int, default=1, help="our MAVLink system id")
+    ap.add_argument("--component-id", type=int, default=191, help="our MAVLink component id (onboard computer)")
+    ap.add_argument("--stale-s", type=_positive, default=fs.stale_s, help="position age that counts as stale")
+    ap.add_argument("--heartbeat-timeout-s", type=_positive, default=fs.heartbeat_timeout_s, help="link loss after")
+    ap.add_argument("--nis-limit", type=_positive, default=fs.nis_limit, help="windowed median NIS divergence bound")
+    ap.add_argument("--zp-bound-m", type=_positive, default=fs.zp_bound_m, help="payload-estimate divergence bound")
+    return ap
+
+
+def options_from_args(a: argparse.Namespace) -> DaemonOptions:
+    Endpoint.parse(a.endpoint)
+    config = a.config or (config_for_scenario(a.scenario_hint) if a.scenario_hint else "default")
+    fs = replace(
+        FailsafeParams(),
+        stale_s=a.stale_s,
+        heartbeat_timeout_s=a.heartbeat_timeout_s,
+        nis_limit=a.nis_limit,
+        zp_bound_m=a.zp_bound_m,
+    )
+    return DaemonOptions(
+        endpoint=a.endpoint,
+        mission=a.mission,
+        attenuation=a.attenuation,
+        estimator=a.estimator,
+        config=config,
+        sensors=a.sensors,
+        rate_hz=a.rate_hz,
+        model_mass_scale=a.model_mass_scale,
+        model_stiffness_scale=a.model_stiffness_scale,
+        log_path=a.log,
+        quiet=a.quiet,
+        exit_on_link_loss=a.exit_on_link_loss,
+        takeoff_handover_m=a.takeoff_handover_m,
+        system_id=a.system_id,
+        component_id=a.component_id,
+        failsafe=fs,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        opts = options_from_args(args)
+        plan = build_plan(opts)
+    except (EndpointError, MissionError, ScenarioError, ValueError, OSError) as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        link = MavlinkLink(Endpoint.parse(opts.endpoint), opts.system_id, opts.component_id)
+    except OSError as exc:
+        print(f"{PROG}: cannot open {opts.endpoint}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        log = JsonlLog(opts.log_path)
+    except OSError as exc:
+        link.close()
+        print(f"{PROG}: cannot write the log {opts.log_path}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+    daemon = CompanionDaemon(opts, plan, link, log)
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        daemon.stop_requested = True
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        return daemon.run()
+    finally:
+        link.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,489 @@
+"""``python -m mission fly``: the experiment over real MAVLink, one SITL and one companion process per flight.
+
+For each law and seed: ``python -m sitl`` (``--lockstep`` or real time, ``--seed k``, truth log, tlog) and
+``python -m companion`` on a free loopback port, in a run folder; the companion flies the mission, lands and
+exits, the SITL is stopped (SIGTERM), and the SITL's truth log is scored with ``mission.metrics.compute_metrics``
+exactly as ``simulate`` scores its in-process log: the true payload height and acceleration, the true UAV
+position and the uncorrected mission reference at mission time, over mission time [0, scenario.duration_s].
+The companion log gives mission time zero (as a SITL frame) and the estimates (for ``observer_rms_m``).
+Processes and files are the edges; scoring (``score_run``) is a pure function of the two logs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from mission.metrics import compute_metrics, first_stage_end_s
+from mission.simulate import companion_config_name
+from mission.waypoints import load_mission
+from sitl.params import Scenario, load_scenario
+from sitl.reference import Trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+LOOPBACK = "127.0.0.1"
+TRUTH_LOG = "truth.csv"
+COMPANION_LOG = "companion.jsonl"
+SITL_TLOG = "sitl.tlog"
+SITL_OUT = "sitl.out"
+COMPANION_OUT = "companion.out"
+POLL_S = 0.25
+STOP_TIMEOUT_S = 10.0
+TIME_TOL_S = 1e-6
+MS_PER_S = 1000.0
+LOCKSTEP_TIMEOUT_S = 600.0
+REALTIME_MARGIN_S = 120.0
+STAGE_TOL_M = 0.5
+"""A stage counts as visited when the true UAV comes within this of the stage's end point (after the last)."""
+LANDED_Z_M = 0.1
+STATE_COLUMNS = 14
+FALLBACK_HANDOVER_M = 0.1
+"""Companion ``--takeoff-handover-m`` when the SITL cannot hand its take-off over at ground level."""
+PROBE_ALT_M = 10.0
+PROBE_TICKS = 20
+PROBE_RISE_M = 1e-5
+PROBE_VZ_M_S = 1e-3
+TRANSPORTS = {True: "mavlink-lockstep", False: "mavlink-realtime"}
+
+
+class FlyError(RuntimeError):
+    """A flight that did not complete (the message names the run folder)."""
+
+
+def free_udp_port() -> int:
+    """A loopback UDP port nobody is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass(frozen=True)
+class FlySpec:
+    """One flight over MAVLink."""
+
+    scenario: str
+    law: str
+    seed: int
+    run_dir: Path
+    mission: str | None = None
+    sensors: str | None = None
+    lockstep: bool = True
+    companion_config: str | None = None
+    estimator: str | None = None
+    model_mass_scale: float = 1.0
+    model_stiffness_scale: float = 1.0
+    keep_log: bool = False
+    timeout_s: float | None = None
+    takeoff_handover_m: float | None = None
+    """Passed to the companion (None: its default); ``python -m mission fly`` sets it by ``ground_start_ok``."""
+    companion_args: tuple[str, ...] = ()
+    sitl_args: tuple[str, ...] = ()
+    python: str = field(default=sys.executable)
+
+    @property
+    def name(self) -> str:
+        return f"{self.law}-seed{self.seed}"
+
+
+def ground_start_ok(scenario: str, sensors: str | None = None) -> bool:
+    """Whether the SITL keeps flying when GUIDED targets take over its take-off at ground level.
+
+    ``simulate`` flies the mission's climb from t = 0 with the law correcting, so the companion matches it only
+    if it may stream the reference from the first frame in the air. A SITL whose touchdown detector fires
+    whenever the vehicle and its GUIDED target are both within 5 cm of the ground (as this one did until its
+    land detector learnt to wait for a target that is not climbing) ends that flight at once; the companion
+    then lets the SITL's own take-off fly the first ``FALLBACK_HANDOVER_M``. The probe runs the SITL's flight
+    logic in-process: it is the code the SITL process runs.
+    """
+    from sitl.mav import mavlink
+    from sitl.mav.copter import GUIDED, Copter, GuidedTarget
+    from sitl.mav.params import FlightConfig, ParamState
+
+    c = Copter(ParamState(load_scenario(scenario, sensors=sensors), FlightConfig()), 0, lambda _sev, _text: None)
+    if c.set_mode(GUIDED) != mavlink.MAV_RESULT_ACCEPTED or c.arm() != mavlink.MAV_RESULT_ACCEPTED:
+        return False
+    c.request_takeoff(PROBE_ALT_M)
+    now = 0
+    for k in range(PROBE_TICKS):
+        c.step(now)
+        now += c.tick_us
+        if k == PROBE_TICKS // 2:  # a climb starting at the ground, as the mission's first frames
+            c.guided_target(GuidedTarget(mavlink.MAV_FRAME_LOCAL_NED, 0, (0.0, 0.0, -PROBE_RISE_M),
+                                         (0.0, 0.0, -PROBE_VZ_M_S), (0.0, 0.0, 0.0), 0.0, 0.0))
+    return c.flying
+
+
+def sitl_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
+    d = spec.run_dir
+    cmd = [spec.python, "-m", "sitl", "--scenario", spec.scenario, "--seed", str(spec.seed),
+           "--out", f"udpout:{LOOPBACK}:{port}", "--truth-log", str(d / TRUTH_LOG), "--tlog", str(d / SITL_TLOG)]
+    cmd += ["--lockstep"] if spec.lockstep else ["--speedup", "1"]
+    if spec.sensors:
+        cmd += ["--sensors", spec.sensors]
+    return cmd + list(spec.sitl_args)
+
+
+def companion_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
+    mission = spec.mission or sc.mission
+    cfg = spec.companion_config or companion_config_name(spec.scenario)
+    cmd = [spec.python, "-m", "companion", f"udpin:{LOOPBACK}:{port}", "--mission", mission,
+           "--attenuation", spec.law, "--config", cfg, "--sensors", sc.sensors.profile,
+           "--rate-hz", f"{sc.sensors.telemetry_rate_hz:g}", "--log", str(spec.run_dir / COMPANION_LOG),
+           "--exit-on-link-loss", "--quiet"]
+    if spec.estimator:
+        cmd += ["--estimator", spec.estimator]
+    if spec.takeoff_handover_m is not None:
+        cmd += ["--takeoff-handover-m", repr(spec.takeoff_handover_m)]
+    if spec.model_mass_scale != 1.0:
+        cmd += ["--model-mass-scale", repr(spec.model_mass_scale)]
+    if spec.model_stiffness_scale != 1.0:
+        cmd += ["--model-stiffness-scale", repr(spec.model_stiffness_scale)]
+    return cmd + list(spec.companion_args)
+
+
+def _env() -> dict[str, str]:
+    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env
+
+
+def _stop(p: subprocess.Popen) -> int:
+    """SIGTERM, then SIGKILL if it does not go; the exit status."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    return int(p.returncode)
+
+
+class Flight:
+    """One SITL + companion pair, polled by the caller (so two can fly side by side)."""
+
+    def __init__(self, spec: FlySpec) -> None:
+        self.spec = spec
+        self.sc = load_scenario(spec.scenario, sensors=spec.sensors)
+        self.sitl: subprocess.Popen | None = None
+        self.comp: subprocess.Popen | None = None
+        self.wall0 = 0.0
+        self.wall_s = math.nan
+        self._files: list[IO[str]] = []
+        self._tail = LogTail(spec.run_dir / COMPANION_LOG)
+        self._speed_ref: tuple[float, float] | None = None
+        self._speed = math.nan
+        self._hang_m = self.sc.plant.payload.rest_length_m + self.sc.sag_m
+        mission_t = load_mission(spec.mission or self.sc.mission).land_time_s()
+        self.timeout_s = spec.timeout_s or (
+            LOCKSTEP_TIMEOUT_S if spec.lockstep else 1.5 * (mission_t or self.sc.duration_s) + REALTIME_MARGIN_S
+        )
+
+    def start(self) -> None:
+        d = self.spec.run_dir
+        d.mkdir(parents=True, exist_ok=True)
+        port = free_udp_port()
+        env = _env()
+        c_out = open(d / COMPANION_OUT, "w")  # noqa: SIM115 - closed in finish()
+        s_out = open(d / SITL_OUT, "w")  # noqa: SIM115
+        self._files = [c_out, s_out]
+        self.wall0 = time.perf_counter()
+        # the companion binds the port first, then the SITL starts sending to it
+        self.comp = subprocess.Popen(companion_command(self.spec, self.sc, port), cwd=ROOT, env=env,
+                                     stdout=c_out, stderr=subprocess.STDOUT)
+        self.sitl = subprocess.Popen(sitl_command(self.spec, self.sc, port), cwd=ROOT, env=env,
+                                     stdout=s_out, stderr=subprocess.STDOUT)
+
+    def done(self) -> bool:
+        assert self.comp is not None and self.sitl is not None
+        if self.comp.poll() is not None:
+            return True
+        if time.perf_counter() - self.wall0 > self.timeout_s:
+            _stop(self.comp)
+            return True
+        if self.sitl.poll() is not None:  # the SITL died: the companion exits on link loss within seconds
+            try:
+                self.comp.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                _stop(self.comp)
+            return True
+        return False
+
+    def status(self) -> str:
+        """Stage, mission time, speed factor and payload estimate from the companion log's latest frame."""
+        rec = self._tail.last_frame()
+        if rec is None:
+            return f"{self.spec.name}: starting"
+        wall = time.perf_counter()
+        if self._speed_ref is not None and wall > self._speed_ref[0]:
+            self._speed = (rec["t"] - self._speed_ref[1]) / (wall - self._speed_ref[0])
+        self._speed_ref = (wall, rec["t"])
+        dev = rec["zp_hat"] - (rec["z"] - self._hang_m)
+        return (f"{self.spec.name}: {rec['stage']} t {rec['t']:5.1f} s x{self._speed:4.1f} "
+                f"zp_hat {rec['zp_hat']:+.3f} m (dev {dev:+.3f})")
+
+    def finish(self) -> dict[str, Any]:
+        """Stop the SITL, check the companion's exit and score the flight."""
+        assert self.comp is not None and self.sitl is not None
+        self.wall_s = time.perf_counter() - self.wall0
+        comp_rc = self.comp.wait()
+        sitl_rc = _stop(self.sitl)
+        for f in self._files:
+            f.close()
+        d = self.spec.run_dir
+        if comp_rc != 0:
+            tail = (d / COMPANION_OUT).read_text(errors="replace").strip().splitlines()[-5:]
+            raise FlyError(f"{self.spec.name}: companion exited {comp_rc} (SITL {sitl_rc}); logs in {d}:\n  "
+                           + "\n  ".join(tail))
+        rec = score_run(d, self.sc, self.spec.mission or self.sc.mission, self.spec.law, self.spec.seed,
+                        keep_log=self.spec.keep_log)
+        rec["wall_s"] = self.wall_s
+        rec["rtf"] = rec["flight_s"] / self.wall_s if self.wall_s > 0 else math.inf
+        rec["sitl_exit"] = sitl_rc
+        return rec
+
+
+class LogTail:
+    """Reads the companion log as it grows (for the live status line)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._pos = 0
+        self._last: dict[str, Any] | None = None
+        self._partial = ""
+
+    def last_frame(self) -> dict[str, Any] | None:
+        try:
+            with open(self.path, encoding="utf-8") as f:
+                f.seek(self._pos)
+                chunk = f.read()
+                self._pos = f.tell()
+        except OSError:
+            return self._last
+        lines = (self._partial + chunk).split("\n")
+        self._partial = lines.pop()
+        for line in reversed(lines):
+            if '"type": "frame"' in line:
+                self._last = json.loads(line)
+                break
+        return self._last
+
+
+# ------------------------------------------------------------------ scoring (pure: files in, record out)
+def read_truth(path: Path) -> dict[str, np.ndarray]:
+    """The SITL truth CSV as columns (first flight only)."""
+    with open(path, encoding="utf-8") as f:
+        header = f.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if data.shape[0] == 0:
+        raise FlyError(f"{path}: no flight in the truth log")
+    cols = {name: data[:, i] for i, name in enumerate(header)}
+    first = cols["flight"] == cols["flight"][0]
+    return {k: v[first] for k, v in cols.items()}
+
+
+def read_companion_log(path: Path) -> dict[str, Any]:
+    """start / flight / end records, and the frames as arrays (ms, zp_hat, d_est, corr)."""
+    out: dict[str, Any] = {"events": []}
+    ms: list[int] = []
+    cols: dict[str, list[float]] = {"zp_hat": [], "d_est": [], "corr": [], "nis": []}
+    stages: list[str] = []
+    sent: list[str] = []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            if not line.endswith("\n"):
+                break  # a line cut by a kill
+            rec = json.loads(line)
+            kind = rec["type"]
+            if kind == "frame":
+                ms.append(rec["ms"])
+                for k in cols:
+                    v = rec[k]
+                    cols[k].append(math.nan if v is None else float(v))
+                stages.append(rec["stage"])
+                sent.append(rec["sent"])
+            elif kind in ("start", "flight", "end"):
+                out[kind] = rec
+            elif kind == "event":
+                out["events"].append(rec)
+    out["ms"] = np.asarray(ms, dtype=np.int64)
+    out.update({k: np.asarray(v, dtype=float) for k, v in cols.items()})
+    out["stage"] = stages
+    out["sent"] = sent
+    if "flight" not in out:
+        raise FlyError(f"{path}: the companion never flew (no flight record)")
+    return out
+
+
+def stage_visits(t_s: np.ndarray, pos_m: np.ndarray, ref: Trajectory) -> list[dict[str, Any]]:
+    """When the true UAV reached each stage's end point, in stage order (``reached_s`` None if it did not).
+
+    The land stage counts as reached when the vehicle is on the ground (z < LANDED_Z_M) after the previous
+    stage: the autopilot's LAND flies it, not the mission's descent.
+    """
+    out: list[dict[str, Any]] = []
+    i0 = 0
+    for name, _t0, t1 in ref.stage_intervals():
+        end = np.array(ref.sample(t1 - TIME_TOL_S).pos if name != "land" else ref.end_pos_m)
+        if name == "land":
+            hit = np.nonzero(pos_m[i0:, 2] < LANDED_Z_M)[0]
+        else:
+            hit = np.nonzero(np.linalg.norm(pos_m[i0:] - end, axis=1) < STAGE_TOL_M)[0]
+        if len(hit) == 0:
+            out.append({"stage": name, "planned_end_s": t1, "reached_s": None})
+            i0 = len(t_s)
+            continue
+        i0 += int(hit[0])
+        out.append({"stage": name, "planned_end_s": t1, "reached_s": float(t_s[i0])})
+    return out
+
+
+def score_run(run_dir: Path, sc: Scenario, mission: str, law: str, seed: int, keep_log: bool = False) -> dict:
+    """The JSON run record of one MAVLink flight, from its truth log and companion log."""
+    truth = read_truth(run_dir / TRUTH_LOG)
+    clog = read_companion_log(run_dir / COMPANION_LOG)
+    ref = load_mission(mission).to_trajectory()
+    fl = clog["flight"]
+    # truth t_s is the SITL's physics time, zero at its take-off frame; mission time zero is a frame too
+    shift_s = (fl["takeoff_ms"] - fl["mission_t0_ms"]) / MS_PER_S
+    t_all = truth["t_s"] + shift_s
+    pos_all = np.column_stack([truth["x"], truth["y"], truth["z"]])
+    win = (t_all >= -TIME_TOL_S) & (t_all <= sc.duration_s + TIME_TOL_S)
+    t = t_all[win]
+    samples = [ref.sample(max(0.0, ti)) for ti in t]
+    ref_arr = np.array([(*r.pos, *r.vel, *r.acc) for r in samples])
+    stage = np.array([r.stage for r in samples], dtype=int)
+    # the companion's estimates beside the truth of the same frame
+    c_t = (clog["ms"] - fl["mission_t0_ms"]) / MS_PER_S
+    key_truth = np.round(t * MS_PER_S).astype(np.int64)
+    key_comp = np.round(c_t * MS_PER_S).astype(np.int64)
+    idx = np.searchsorted(key_truth, key_comp)
+    ok = (idx < len(key_truth)) & (key_comp >= 0)
+    ok[ok] &= key_truth[idx[ok]] == key_comp[ok]
+    zp_hat = clog["zp_hat"][ok]
+    zp_at_hat = truth["zp"][win][idx[ok]]
+    m = compute_metrics(
+        t_s=t,
+        zp_m=truth["zp"][win],
+        azp_m_s2=truth["azp"][win],
+        uav_pos_m=pos_all[win],
+        ref_pos_m=ref_arr[:, 0:3],
+        rest_length_m=sc.plant.payload.rest_length_m,
+        sag_m=sc.sag_m,
+        acc_from_s=first_stage_end_s(t, stage),
+        zp_hat_m=zp_hat,
+        zp_at_hat_m=zp_at_hat,
+    )
+    start, end = clog.get("start", {}), clog.get("end", {})
+    rec: dict[str, Any] = {
+        "attenuation": law,
+        "seed": seed,
+        **m.as_dict(),
+        "sim_s": float(t[-1]) if len(t) else 0.0,
+        "flight_s": float(truth["t_s"][-1]),
+        "estimator": start.get("estimator"),
+        "companion_config": start.get("config"),
+        "slack_events": None,
+        "run_dir": str(run_dir),
+        "stages": stage_visits(t_all, pos_all, ref),
+        "latency_us": end.get("latency_us"),
+        "bad_datagrams": end.get("bad_datagrams"),
+        "diverged": end.get("diverged"),
+        "mission_t0_ms": fl["mission_t0_ms"],
+    }
+    if keep_log:
+        rec["log"] = plot_log(truth, win, t, ref_arr, stage, clog, c_t, ok, idx, sc)
+    return rec
+
+
+def plot_log(truth: dict[str, np.ndarray], win: np.ndarray, t: np.ndarray, ref_arr: np.ndarray,
+             stage: np.ndarray, clog: dict[str, Any], c_t: np.ndarray, ok: np.ndarray, idx: np.ndarray,
+             sc: Scenario) -> dict[str, np.ndarray]:
+    """A ``mission.plots.plot_runs`` log (keys as ``simulate``'s keep_log) from the truth and companion logs.
+
+    The truth log has no wind or body rates: those columns are NaN (the gust figure stays empty).
+    """
+    n = len(t)
+    state = np.full((n, STATE_COLUMNS), math.nan)
+    for i, k in enumerate(("x", "y", "z", "phi", "theta", "psi", "zp", "vx", "vy", "vz")):
+        state[:, i] = truth[k][win]
+    state[:, 13] = truth["vzp"][win]
+    target = np.full((n, 9), math.nan)
+    target[:, 0:3] = np.column_stack([truth["tgt_x"][win], truth["tgt_y"][win], truth["tgt_z"][win]])
+    return {
+        "t": t,
+        "state": state,
+        "ref": ref_arr,
+        "azp": truth["azp"][win],
+        "tension": truth["tension"][win],
+        "target": target,
+        "wind": np.full((n, 3), math.nan),
+        "stage": stage,
+        "frame_t": c_t[ok],
+        "frame_zp": truth["zp"][win][idx[ok]],
+        "diag_zp_hat_m": clog["zp_hat"][ok],
+        "diag_d_est_m": clog["d_est"][ok],
+        "diag_correction_m": clog["corr"][ok],
+        "sag_m": np.array(sc.sag_m),
+        "rest_length_m": np.array(sc.plant.payload.rest_length_m),
+    }
+
+
+# ------------------------------------------------------------------ many flights
+def fly_many(
+    specs: list[FlySpec],
+    jobs: int = 1,
+    status: Callable[[int, int, list[str]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Fly ``specs``, ``jobs`` at a time; records in the order of ``specs``. Raises FlyError on a failed flight."""
+    out: list[dict[str, Any] | None] = [None] * len(specs)
+    pending = list(enumerate(specs))
+    active: list[tuple[int, Flight]] = []
+    errors: list[str] = []
+    done = 0
+    try:
+        while pending or active:
+            while pending and len(active) < max(1, jobs):
+                i, spec = pending.pop(0)
+                fl = Flight(spec)
+                fl.start()
+                active.append((i, fl))
+            time.sleep(POLL_S)
+            still: list[tuple[int, Flight]] = []
+            for i, fl in active:
+                if not fl.done():
+                    still.append((i, fl))
+                    continue
+                done += 1
+                try:
+                    out[i] = fl.finish()
+                except FlyError as exc:  # the other flights go on; all failures are reported at the end
+                    errors.append(str(exc))
+            active = still
+            if status is not None:
+                status(done, len(specs), [fl.status() for _, fl in active])
+    finally:
+        for _, fl in active:
+            for p in (fl.comp, fl.sitl):
+                if p is not None:
+                    _stop(p)
+    if errors:
+        raise FlyError("\n".join(errors))
+    return out  # type: ignore[return-value]
+
+
+def default_runs_dir() -> Path:
+    return ROOT / "runs" / time.strftime("fly-%Y%m%d-%H%M%S")
