@@ -29,11 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mission.fly import (  # noqa: E402
     COMPANION_LOG,
-    FALLBACK_HANDOVER_M,
+    GROUND_HANDOVER_M,
     SITL_OUT,
     FlySpec,
     fly_many,
-    ground_start_ok,
     read_companion_log,
 )
 from mission.metrics import METRIC_KEYS  # noqa: E402
@@ -47,7 +46,7 @@ MS_PER_S = 1000.0
 
 
 def _specs(root: Path, laws: list[str], seed: int, lockstep: bool, sensors: str | None) -> list[FlySpec]:
-    handover = 0.0 if ground_start_ok(SCENARIO, sensors) else FALLBACK_HANDOVER_M
+    handover = GROUND_HANDOVER_M
     return [
         FlySpec(SCENARIO, law, seed, root / f"{law}-seed{seed}", lockstep=lockstep, sensors=sensors,
                 takeoff_handover_m=handover)

@@ -31,9 +31,10 @@ from companion.daemon import (  # noqa: E402
     config_for_scenario,
 )
 from companion.failsafe import FailsafeParams  # noqa: E402
-from companion.mavlink_io import Endpoint, EndpointError, MavlinkLink  # noqa: E402
+from companion.mavlink_io import MavlinkLink  # noqa: E402
 from companion.pipeline import ESTIMATORS, LAWS  # noqa: E402
 from mission.waypoints import MissionError  # noqa: E402
+from sitl.endpoint import Endpoint, EndpointError  # noqa: E402
 from sitl.tomlconfig import ScenarioError  # noqa: E402
 
 PROG = "payload-companion"

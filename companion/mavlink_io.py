@@ -16,18 +16,16 @@ import select
 import socket
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 only if set before its import
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from sitl.endpoint import Endpoint  # noqa: E402
 from sitl.frames import body_frd_to_flu, euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned  # noqa: E402
 from sitl.telemetry import Target, Telemetry  # noqa: E402
 
-KINDS = ("udpin", "udpout")
-ALIASES = {"udp": "udpin"}
 """pymavlink reads ``udp:HOST:PORT`` as ``udpin``."""
 RECV_BYTES = 65535
 SOCKET_BUFFER_BYTES = 1 << 20
@@ -57,29 +55,6 @@ MASK_POS_YAW = _VEL_IGNORE | _ACC_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_
 """A position hold with a heading."""
 
 
-class EndpointError(ValueError):
-    """An endpoint that is not ``udpin:HOST:PORT`` or ``udpout:HOST:PORT``."""
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    kind: str
-    host: str
-    port: int
-
-    @classmethod
-    def parse(cls, text: str) -> Endpoint:
-        kind, _, rest = text.partition(":")
-        kind = ALIASES.get(kind, kind)
-        host, _, port = rest.rpartition(":")
-        if kind not in KINDS or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-            raise EndpointError(f"bad endpoint {text!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
-        if kind == "udpout" and int(port) == 0:
-            raise EndpointError(f"bad endpoint {text!r}: udpout needs a port")
-        return cls(kind, host, int(port))
-
-    def __str__(self) -> str:
-        return f"{self.kind}:{self.host}:{self.port}"
 
 
 def _reset_parser(p: Any) -> None:

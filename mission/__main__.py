@@ -127,13 +127,12 @@ def _fly_progress(quiet: bool):
 
 def cmd_fly(a: argparse.Namespace) -> int:
     from mission.fly import (
-        FALLBACK_HANDOVER_M,
+        GROUND_HANDOVER_M,
         TRANSPORTS,
         FlyError,
         FlySpec,
         default_runs_dir,
         fly_many,
-        ground_start_ok,
     )
 
     sc = load_scenario(a.scenario, sensors=a.sensors)
@@ -143,10 +142,7 @@ def cmd_fly(a: argparse.Namespace) -> int:
     extra = tuple(shlex.split(a.companion_args))
     handover: float | None = None
     if not any(x.startswith("--takeoff-handover-m") for x in extra):
-        handover = 0.0 if ground_start_ok(a.scenario, a.sensors) else FALLBACK_HANDOVER_M
-        if handover > 0.0 and not a.quiet:
-            print(f"note: the SITL declares a touchdown under GUIDED targets at ground level; its own take-off flies "
-                  f"the first {handover:g} m, so fly differs from simulate there (docs/companion.md)", file=sys.stderr)
+        handover = GROUND_HANDOVER_M
     specs = [
         FlySpec(
             scenario=a.scenario,

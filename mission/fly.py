@@ -49,12 +49,9 @@ STAGE_TOL_M = 0.5
 """A stage counts as visited when the true UAV comes within this of the stage's end point (after the last)."""
 LANDED_Z_M = 0.1
 STATE_COLUMNS = 14
-FALLBACK_HANDOVER_M = 0.1
-"""Companion ``--takeoff-handover-m`` when the SITL cannot hand its take-off over at ground level."""
-PROBE_ALT_M = 10.0
-PROBE_TICKS = 20
-PROBE_RISE_M = 1e-5
-PROBE_VZ_M_S = 1e-3
+GROUND_HANDOVER_M = 0.0
+"""Companion ``--takeoff-handover-m`` for this SITL: it lets GUIDED targets take the take-off over at the ground,
+so the companion streams the mission's climb from the first frame in the air, as ``simulate`` flies it."""
 TRANSPORTS = {True: "mavlink-lockstep", False: "mavlink-realtime"}
 
 
@@ -87,7 +84,7 @@ class FlySpec:
     keep_log: bool = False
     timeout_s: float | None = None
     takeoff_handover_m: float | None = None
-    """Passed to the companion (None: its default); ``python -m mission fly`` sets it by ``ground_start_ok``."""
+    """Passed to the companion (None: its default); ``python -m mission fly`` sets ``GROUND_HANDOVER_M``."""
     companion_args: tuple[str, ...] = ()
     sitl_args: tuple[str, ...] = ()
     python: str = field(default=sys.executable)
@@ -95,34 +92,6 @@ class FlySpec:
     @property
     def name(self) -> str:
         return f"{self.law}-seed{self.seed}"
-
-
-def ground_start_ok(scenario: str, sensors: str | None = None) -> bool:
-    """Whether the SITL keeps flying when GUIDED targets take over its take-off at ground level.
-
-    ``simulate`` flies the mission's climb from t = 0 with the law correcting, so the companion matches it only
-    if it may stream the reference from the first frame in the air. A SITL whose touchdown detector fires
-    whenever the vehicle and its GUIDED target are both within 5 cm of the ground (as this one did until its
-    land detector learnt to wait for a target that is not climbing) ends that flight at once; the companion
-    then lets the SITL's own take-off fly the first ``FALLBACK_HANDOVER_M``. The probe runs the SITL's flight
-    logic in-process: it is the code the SITL process runs.
-    """
-    from sitl.mav import mavlink
-    from sitl.mav.copter import GUIDED, Copter, GuidedTarget
-    from sitl.mav.params import FlightConfig, ParamState
-
-    c = Copter(ParamState(load_scenario(scenario, sensors=sensors), FlightConfig()), 0, lambda _sev, _text: None)
-    if c.set_mode(GUIDED) != mavlink.MAV_RESULT_ACCEPTED or c.arm() != mavlink.MAV_RESULT_ACCEPTED:
-        return False
-    c.request_takeoff(PROBE_ALT_M)
-    now = 0
-    for k in range(PROBE_TICKS):
-        c.step(now)
-        now += c.tick_us
-        if k == PROBE_TICKS // 2:  # a climb starting at the ground, as the mission's first frames
-            c.guided_target(GuidedTarget(mavlink.MAV_FRAME_LOCAL_NED, 0, (0.0, 0.0, -PROBE_RISE_M),
-                                         (0.0, 0.0, -PROBE_VZ_M_S), (0.0, 0.0, 0.0), 0.0, 0.0))
-    return c.flying
 
 
 def sitl_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:

@@ -11,8 +11,6 @@ import numpy as np
 
 from mission.metrics import METRIC_KEYS
 
-WORST_IS_MIN: frozenset[str] = frozenset()
-"""Every metric is better when smaller, so the worst seed is the largest value."""
 REDUCTION_KEYS = ("iae_lit_m_s", "iae_dyn_m_s", "peak_dyn_m", "payload_acc_rms_m_s2")
 
 

@@ -10,7 +10,8 @@ import os
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from importlib import resources
 from typing import Any
 
 import numpy as np
@@ -43,8 +44,6 @@ class RunSpec:
 
 
 def companion_config_name(scenario: str) -> str:
-    from importlib import resources
-
     name = os.path.basename(scenario).removesuffix(".toml")
     return name if resources.files("companion.configs").joinpath(f"{name}.toml").is_file() else "default"
 
@@ -58,8 +57,6 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     cfg_name = spec.companion_config or companion_config_name(spec.scenario)
     cfg = load_config(cfg_name, sensors=sc.sensors.profile, overrides=spec.overrides or None)
     if spec.model_mass_scale != 1.0 or spec.model_stiffness_scale != 1.0:
-        from dataclasses import replace
-
         cfg = replace(cfg, model=cfg.model.scaled(spec.model_mass_scale, spec.model_stiffness_scale))
     comp = CompanionPipeline(cfg, ref, spec.law, spec.estimator, initial_zp_offset_m=spec.initial_zp_offset_m)
     log = run(sc, ref, seed=spec.seed, companion=comp)

@@ -16,7 +16,8 @@ import signal  # noqa: E402
 import sys  # noqa: E402
 from types import FrameType  # noqa: E402
 
-from sitl.mav.links import Endpoint, EndpointError, PortInUseError  # noqa: E402
+from sitl.endpoint import Endpoint, EndpointError  # noqa: E402
+from sitl.mav.links import PortInUseError  # noqa: E402
 from sitl.mav.params import FlightConfig  # noqa: E402
 from sitl.mav.server import ServerOptions, SitlServer  # noqa: E402
 from sitl.params import ScenarioError, load_scenario  # noqa: E402

@@ -202,7 +202,7 @@ def run(
         if k % n_log == 0:
             r = reference.sample(t)
             s = veh.plant.state
-            d = veh.acceleration()
+            tr = veh.truth()
             pos, vel, acc = ap.held.at(t)
             cols["t"].append(t)
             cols["state"].append(list(s))
@@ -210,8 +210,8 @@ def run(
             cols["wind"].append(veh.wind)
             cols["target"].append((*pos, *vel, *acc))
             cols["ref"].append((*r.pos, *r.vel, *r.acc))
-            cols["azp"].append(d[13])
-            cols["tension"].append(spring_tension(veh.plant.c, s[IZ], s[IZP], s[9], s[IVZP]))
+            cols["azp"].append(tr["azp"])
+            cols["tension"].append(tr["tension"])
             cols["stage"].append(r.stage)
         if k < n_ticks:
             veh.tick()

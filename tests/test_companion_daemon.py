@@ -35,9 +35,10 @@ from companion.daemon import (
 )
 from companion.estimators import Estimate
 from companion.failsafe import DivergenceMonitor, FailsafeParams, LinkWatch, position_stale
-from companion.mavlink_io import Endpoint, EndpointError, mavlink
+from companion.mavlink_io import mavlink
 from companion.model import NominalModel
 from mission.waypoints import load_mission
+from sitl.endpoint import Endpoint, EndpointError
 from sitl.frames import ned_to_world
 from sitl.mav.client import MavClient
 from sitl.telemetry import Target

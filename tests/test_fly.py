@@ -13,11 +13,9 @@ import subprocess
 import sys
 from typing import Any
 
-import numpy as np
 import pytest
 from conftest import ROOT
 
-from mission.fly import read_truth
 from mission.metrics import METRIC_KEYS
 from mission.simulate import RunSpec, run_one
 from mission.waypoints import load_mission
@@ -26,11 +24,6 @@ SCENARIO = "case1"
 SEED = 1
 LAWS = ("off", "improved")
 AGREEMENT = 0.02
-HANDOVER_AGREEMENT = 0.05
-"""Bound while the SITL's take-off flies the first 0.1 m (see test_lockstep_fly_agrees_with_simulate)."""
-TAKEOFF_WINDOW_S = 3.0
-REST_LENGTH_M = 0.20
-SAG_M = 0.44 * 9.81 / 15.0
 FLY_TIMEOUT_S = 400.0
 
 
@@ -80,12 +73,6 @@ def test_improved_beats_off_over_mavlink(flown: dict[str, Any]) -> None:
     assert runs["improved"]["payload_acc_rms_m_s2"] < runs["off"]["payload_acc_rms_m_s2"]
 
 
-def _iae_dyn_curve(t: np.ndarray, zp: np.ndarray, z_ref: np.ndarray) -> np.ndarray:
-    """Cumulative IAE_dyn (m s) over time, as mission.metrics integrates it."""
-    dev = np.abs(zp - (z_ref - REST_LENGTH_M - SAG_M))
-    return np.concatenate([[0.0], np.cumsum(0.5 * (dev[1:] + dev[:-1]) * np.diff(t))])
-
-
 def test_lockstep_fly_agrees_with_simulate(flown: dict[str, Any], simulated: dict[str, dict[str, Any]]) -> None:
     runs = _runs(flown)
     bad: dict[str, list[str]] = {law: [] for law in LAWS}
@@ -95,23 +82,6 @@ def test_lockstep_fly_agrees_with_simulate(flown: dict[str, Any], simulated: dic
             if abs(a - b) > AGREEMENT * abs(b):
                 bad[law].append(f"{law} {k}: fly {a:.5g} vs simulate {b:.5g} ({100 * (a / b - 1):+.2f} %)")
     assert not bad["off"], "; ".join(bad["off"])
-    handover = flown["doc"]["takeoff_handover_m"]
-    if handover and bad["improved"]:
-        # The SITL declares a touchdown under GUIDED targets at ground level (mission.fly.ground_start_ok), so
-        # its own take-off flies the first few centimetres without the law's correction. Show that this window
-        # is the whole difference: after it, the two flights add the same IAE_dyn, frame for frame.
-        ref = load_mission("five_stage.waypoints").to_trajectory()
-        log = simulated["improved"]["log"]
-        sim_curve = _iae_dyn_curve(log["t"], log["state"][:, 6], log["ref"][:, 2])
-        truth = read_truth(flown["out"] / "runs" / f"improved-seed{SEED}" / "truth.csv")
-        t = truth["t_s"][truth["t_s"] <= 100.0 + 1e-9]
-        fly_curve = _iae_dyn_curve(t, truth["zp"][: len(t)], np.array([ref.sample(x).pos[2] for x in t]))
-        diff = np.interp(TAKEOFF_WINDOW_S, t, fly_curve) - np.interp(TAKEOFF_WINDOW_S, log["t"], sim_curve)
-        diff_end = fly_curve[-1] - sim_curve[-1]
-        assert abs(diff_end - diff) < 1e-3 * sim_curve[-1], (diff, diff_end)
-        for k in METRIC_KEYS:
-            assert runs["improved"][k] == pytest.approx(simulated["improved"][k], rel=HANDOVER_AGREEMENT), k
-        pytest.xfail(f"SITL touchdown detector forces a {handover} m take-off handover: " + "; ".join(bad["improved"]))
     assert not bad["improved"], "; ".join(bad["improved"])
 
 

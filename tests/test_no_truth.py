@@ -21,7 +21,14 @@ FORBIDDEN_MODULES = {
     "sitl.params",
     "mission.metrics",
 }
-ALLOWED_SITL = {"sitl.telemetry", "sitl.frames", "sitl.reference", "sitl.autopilot", "sitl.tomlconfig"}
+ALLOWED_SITL = {
+    "sitl.telemetry",
+    "sitl.frames",
+    "sitl.reference",
+    "sitl.autopilot",
+    "sitl.tomlconfig",
+    "sitl.endpoint",
+}
 
 
 def test_telemetry_has_no_payload_fields() -> None:

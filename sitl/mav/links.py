@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, BinaryIO
 
+from sitl.endpoint import Endpoint
 from sitl.mav import COMPONENT_ID, SYSTEM_ID, mavlink
 
 MAX_DATAGRAM_BYTES = 1200
@@ -27,9 +28,6 @@ RECV_BYTES = 65535
 SOCKET_BUFFER_BYTES = 1 << 20
 MAX_DATAGRAMS_PER_POLL = 256
 """Datagrams read from one socket per poll, so one flooding peer cannot starve the simulation."""
-KINDS = ("udpout", "udpin")
-KIND_ALIASES = {"udp": "udpin"}
-"""pymavlink reads ``udp:HOST:PORT`` as ``udpin``."""
 TLOG_STAMP = struct.Struct(">Q")
 _HEADER_LEN = mavlink.HEADER_LEN_V1 + 2
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
@@ -81,31 +79,10 @@ class PayloadPacker:
         return Packed(self.msg_id, self.crc_extra, payload)
 
 
-class EndpointError(ValueError):
-    """An endpoint string that is not ``udpout:HOST:PORT`` or ``udpin:HOST:PORT``."""
-
-
 class PortInUseError(OSError):
     """A ``udpin`` endpoint whose address is already bound by another socket."""
 
 
-@dataclass(frozen=True)
-class Endpoint:
-    kind: str
-    host: str
-    port: int
-
-    @classmethod
-    def parse(cls, text: str) -> Endpoint:
-        kind, _, rest = text.partition(":")
-        kind = KIND_ALIASES.get(kind, kind)
-        host, _, port = rest.rpartition(":")
-        if kind not in KINDS or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-            raise EndpointError(f"bad endpoint {text!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
-        return cls(kind, host, int(port))
-
-    def __str__(self) -> str:
-        return f"{self.kind}:{self.host}:{self.port}"
 
 
 class TLog:

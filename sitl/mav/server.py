@@ -22,10 +22,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from sitl.endpoint import Endpoint
 from sitl.mav import SYSTEM_ID, mavlink
 from sitl.mav import params as P
 from sitl.mav.copter import FORCE_MAGIC, Copter, GuidedTarget
-from sitl.mav.links import Endpoint, Link, LinkSet, TLog, out_link
+from sitl.mav.links import Link, LinkSet, TLog, out_link
 from sitl.mav.streams import (
     DATA_STREAMS,
     DEFAULT_INTERVAL_US,
