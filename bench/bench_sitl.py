@@ -36,6 +36,8 @@ TELEMETRY_HZ = 100.0
 REALTIME_HZ = 50.0
 TAKEOFF_STAGE = "takeoff"
 LAND_STAGE = "land"
+CLIENT_SPIN_S = 0.001
+"""The lockstep client polls this long before sleeping, as the SITL does (``--client-spin-ms``)."""
 
 
 def five_stage_follow():
@@ -69,11 +71,11 @@ def _stop(p: subprocess.Popen) -> float:
     return float(m.group(1)) if m else math.nan
 
 
-def flight(clock_args: list[str], follow, follow_s: float) -> dict[str, float]:
+def flight(clock_args: list[str], follow, follow_s: float, spin_s: float = CLIENT_SPIN_S) -> dict[str, float]:
     """One flight, with the CPU time of the SITL loop and of the client (less sensitive to other load)."""
     p = _sitl(*clock_args)
     try:
-        with MavClient(PORT) as c:
+        with MavClient(PORT, spin_s=spin_s) as c:
             if c.wait_heartbeat(10) is None:
                 raise TimeoutError("no heartbeat")
             c.param_set("WPNAV_SPEED_UP", 150)  # the mission's climb and descent speeds
@@ -122,12 +124,14 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="shorter flights and jitter window")
     ap.add_argument("--speedups", type=float, nargs="*", default=[50.0, 1000.0])
     ap.add_argument("--jitter-s", type=float, default=30.0)
+    ap.add_argument("--client-spin-ms", type=float, default=1e3 * CLIENT_SPIN_S,
+                    help="lockstep client: poll this long before sleeping (0: sleep at once)")
     args = ap.parse_args()
     follow, follow_s = five_stage_follow()
     if args.quick:
         follow_s, args.jitter_s = 20.0, 10.0
     print(f"five-stage flight: takeoff, {follow_s:.1f} s of reference, LAND; telemetry {TELEMETRY_HZ:g} Hz")
-    r = flight(["--lockstep"], follow, follow_s)
+    r = flight(["--lockstep"], follow, follow_s, args.client_spin_ms * 1e-3)
     n = r["frames"]
     print(
         f"lockstep        : {r['sim_s']:.1f} s simulated in {r['wall_s']:.2f} s wall -> RTF {r['rtf']:.1f}x "

@@ -123,6 +123,81 @@ def make_derivative(c: PlantConstants):
     return deriv
 
 
+def make_rk4(c: PlantConstants):
+    """One RK4 step of ``derivative`` for one plant, fused: the same arithmetic as ``rk4_step`` without the
+    intermediate 14-element lists (positions only integrate velocities, so only the 7 accelerations are
+    evaluated per stage). Returns ``step(s, dt, u1, u2, u3, u4, wx, wy, wz) -> new state``.
+    """
+    m, mp, mt, g, ix, iy, iz = c.m, c.mp, c.mt, c.g, c.ix, c.iy, c.iz
+    kp, cp, lb, cord, kxy, kz, kzp = c.kp, c.cp, c.lb, c.cord, c.kd_xy, c.kd_z, c.kd_zp
+    iyz_x, izx_y, ixy_z = (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz
+    inv_m, inv_mp = 1.0 / m, 1.0 / mp
+    kxy_mt, kz_m, kzp_mp = kxy / mt, kz / m, kzp / mp
+    cos, sin = math.cos, math.sin
+
+    def accel(z, ph, th, ps, zp, vx, vy, vz, p, q, r, vzp, um, umt, a_p, a_q, a_r, wx, wy, wz):  # noqa: ANN001
+        cph, sph, cth, sth, cps, sps = cos(ph), sin(ph), cos(th), sin(th), cos(ps), sin(ps)
+        stretch = z - zp - lb
+        fs = kp * stretch + cp * (vz - vzp)
+        if cord and (stretch <= 0.0 or fs < 0.0):
+            fs = 0.0
+        rx, ry, rz, rzp = vx - wx, vy - wy, vz - wz, vzp - wz
+        return (
+            (cph * sth * cps + sps * sph) * umt - kxy_mt * rx * abs(rx),
+            (cph * sth * sps - sph * cps) * umt - kxy_mt * ry * abs(ry),
+            cph * cth * um - fs * inv_m - kz_m * rz * abs(rz) - g,
+            iyz_x * q * r + a_p,
+            izx_y * r * p + a_q,
+            ixy_z * p * q + a_r,
+            fs * inv_mp - kzp_mp * rzp * abs(rzp) - g,
+        )
+
+    def step(
+        s: State, dt: float, u1: float, u2: float, u3: float, u4: float, wx: float, wy: float, wz: float
+    ) -> State:
+        x, y, z, ph, th, ps, zp, vx, vy, vz, p, q, r, vzp = s
+        h = 0.5 * dt
+        um, umt, a_p, a_q, a_r = u1 * inv_m, u1 / mt, u2 / ix, u3 / iy, u4 / iz
+        k1 = accel(z, ph, th, ps, zp, vx, vy, vz, p, q, r, vzp, um, umt, a_p, a_q, a_r, wx, wy, wz)
+        vx2, vy2, vz2 = vx + h * k1[0], vy + h * k1[1], vz + h * k1[2]
+        p2, q2, r2, vzp2 = p + h * k1[3], q + h * k1[4], r + h * k1[5], vzp + h * k1[6]
+        k2 = accel(
+            z + h * vz, ph + h * p, th + h * q, ps + h * r, zp + h * vzp,
+            vx2, vy2, vz2, p2, q2, r2, vzp2, um, umt, a_p, a_q, a_r, wx, wy, wz,
+        )  # fmt: skip
+        vx3, vy3, vz3 = vx + h * k2[0], vy + h * k2[1], vz + h * k2[2]
+        p3, q3, r3, vzp3 = p + h * k2[3], q + h * k2[4], r + h * k2[5], vzp + h * k2[6]
+        k3 = accel(
+            z + h * vz2, ph + h * p2, th + h * q2, ps + h * r2, zp + h * vzp2,
+            vx3, vy3, vz3, p3, q3, r3, vzp3, um, umt, a_p, a_q, a_r, wx, wy, wz,
+        )  # fmt: skip
+        vx4, vy4, vz4 = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
+        p4, q4, r4, vzp4 = p + dt * k3[3], q + dt * k3[4], r + dt * k3[5], vzp + dt * k3[6]
+        k4 = accel(
+            z + dt * vz3, ph + dt * p3, th + dt * q3, ps + dt * r3, zp + dt * vzp3,
+            vx4, vy4, vz4, p4, q4, r4, vzp4, um, umt, a_p, a_q, a_r, wx, wy, wz,
+        )  # fmt: skip
+        d6 = dt / 6.0
+        return [
+            x + d6 * (vx + 2.0 * (vx2 + vx3) + vx4),
+            y + d6 * (vy + 2.0 * (vy2 + vy3) + vy4),
+            z + d6 * (vz + 2.0 * (vz2 + vz3) + vz4),
+            ph + d6 * (p + 2.0 * (p2 + p3) + p4),
+            th + d6 * (q + 2.0 * (q2 + q3) + q4),
+            ps + d6 * (r + 2.0 * (r2 + r3) + r4),
+            zp + d6 * (vzp + 2.0 * (vzp2 + vzp3) + vzp4),
+            vx + d6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            vy + d6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            vz + d6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            p + d6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            q + d6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            r + d6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+            vzp + d6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+        ]
+
+    return step
+
+
 def rk4_step(
     c: PlantConstants | None,
     s: State,
@@ -183,6 +258,7 @@ class Plant:
         self.params = params
         self.c = PlantConstants.from_params(params)
         self.deriv = make_derivative(self.c)
+        self._rk4 = make_rk4(self.c)
         self.dt_s = params.dt_s
         self.state: State = list(state) if state is not None else hover_state(params)
         hover = hover_thrust_n(params)
@@ -204,7 +280,13 @@ class Plant:
 
     def step(self, u_cmd: tuple[float, float, float, float], wind: tuple[float, float, float]) -> State:
         """Advance one physics step with the command (after limits and lag) and the air velocity held."""
-        target = self.saturate(u_cmd)
+        return self.step_saturated(self.saturate(u_cmd), wind)
+
+    def step_saturated(
+        self, target: tuple[float, float, float, float], wind: tuple[float, float, float]
+    ) -> State:
+        """``step`` for a command already within the actuator limits (``saturate``), e.g. one held over
+        several physics steps."""
         al = self._lag_alpha
         if al < 1.0:
             ua = self.u_act
@@ -215,7 +297,7 @@ class Plant:
                 ua[3] + al * (target[3] - ua[3]),
             )
         self.u_act = target
-        self.state = rk4_step(None, self.state, self.dt_s, target, wind, self.deriv)
+        self.state = self._rk4(self.state, self.dt_s, *target, *wind)
         if self.c.cord:
             slack = self.state[IZ] - self.state[IZP] - self.c.lb <= 0.0
             if slack and not self._slack:

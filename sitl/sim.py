@@ -122,10 +122,13 @@ class Vehicle:
         """
         self.u_cmd = self.autopilot.update(self.t_s, self.plant.state)
         plant, gust, dt = self.plant, self.gust, self.dt_s
+        u = plant.saturate(self.u_cmd)
+        k = self.k_steps
         for _ in range(self.n_sub):
-            self.wind = gust.wind_at(self.k_steps * dt)
-            plant.step(self.u_cmd, self.wind)
-            self.k_steps += 1
+            self.wind = gust.wind_at(k * dt)
+            plant.step_saturated(u, self.wind)
+            k += 1
+        self.k_steps = k
         self._sample_sensors()
 
     def telemetry(self) -> Telemetry:

@@ -18,6 +18,7 @@ from sitl.plant import (
     derivative,
     hover_state,
     hover_thrust_n,
+    make_rk4,
     mechanical_energy_j,
     rk4_step,
 )
@@ -134,3 +135,21 @@ def test_actuator_limits_and_lag() -> None:
     plant.step((u0 + 10.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     # one 1 ms step of a 50 ms lag moves 2 % of the way
     assert plant.u_act[0] - u0 == pytest.approx(10.0 * (1 - math.exp(-0.001 / 0.05)), rel=1e-9)
+
+
+@pytest.mark.parametrize("cord", [False, True])
+def test_fused_rk4_matches_the_generic_step(plant_params: PlantParams, cord: bool) -> None:
+    """The plant's fast RK4 is the generic RK4 of ``derivative``: same state to rounding, over random states."""
+    pp = dataclasses.replace(plant_params, payload=dataclasses.replace(plant_params.payload, cord=cord))
+    c = PlantConstants.from_params(pp)
+    fused = make_rk4(c)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        s = list(rng.normal(0.0, 0.4, 14))
+        s[IZ] = 10.0 + s[IZ]
+        s[IZP] = s[IZ] - c.lb - rng.uniform(-0.1, 0.3)  # slack and taut cords both occur
+        u = (hover_thrust_n(pp) + rng.normal(0, 3), *rng.normal(0, 0.05, 3))
+        w = tuple(rng.normal(0, 3, 3))
+        ref = rk4_step(c, s, pp.dt_s, u, w)
+        got = fused(s, pp.dt_s, *u, *w)
+        assert np.allclose(got, ref, rtol=1e-12, atol=1e-12)

@@ -9,6 +9,7 @@ each type and hands everything else to the caller.
 from __future__ import annotations
 
 import math
+import os
 import select
 import socket
 import time
@@ -39,7 +40,10 @@ class MavClient:
         system: int = GCS_SYSTEM_ID,
         component: int = GCS_COMPONENT_ID,
         peer: tuple[str, int] | None = None,
+        spin_s: float = 0.0,
     ) -> None:
+        self.spin_s = spin_s
+        """A wait polls the socket this long before it sleeps (waking from a sleep costs tens of µs)."""
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((host, port))
@@ -65,6 +69,12 @@ class MavClient:
         """Messages not yet handed out, waiting up to ``timeout_s`` for some if there are none."""
         out: list[Any] = list(self._backlog)
         self._backlog.clear()
+        if not out and timeout_s > 0.0 and self.spin_s > 0.0:
+            spin_until = time.perf_counter() + min(self.spin_s, timeout_s)
+            while time.perf_counter() < spin_until:
+                if self._drain(out) and out:
+                    return out
+                os.sched_yield()  # let whatever else wants this core run (2 shared cores)
         r, _, _ = select.select([self.sock], [], [], 0.0 if out else max(0.0, timeout_s))
         if r:
             self._drain(out)
