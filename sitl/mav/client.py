@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from sitl.mav import mavlink
+from sitl.mav.fastparse import DatagramDecoder
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -51,6 +52,7 @@ class MavClient:
         self.mav = mavlink.MAVLink(None, system, component)
         self.parser = mavlink.MAVLink(None, 0, 0)
         self.parser.robust_parsing = True
+        self.decoder = DatagramDecoder(self.parser)
         self.peer = peer
         self.latest: dict[str, Any] = {}
         self._backlog: deque[Any] = deque()
@@ -94,7 +96,7 @@ class MavClient:
             got = True
             if self.peer is None:
                 self.peer = addr
-            for m in self.parser.parse_buffer(data) or []:
+            for m in self.decoder.decode(data):
                 if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                     continue
                 self.latest[m.get_type()] = m

@@ -1,0 +1,122 @@
+"""Fast decoding of whole UDP datagrams of unsigned MAVLink 2 frames into pymavlink message objects.
+
+pymavlink's ``parse_buffer`` walks a datagram byte-state by byte-state and re-derives each message type's layout
+on every packet; a telemetry frame of half a dozen messages costs ~100 µs that way. ``DatagramDecoder`` frames
+the packets of a datagram directly (a UDP datagram holds whole packets), checks each CRC and unpacks the payload
+with a layout precomputed per message type, producing the same objects pymavlink would (fields, header, CRC,
+message buffer). Anything it does not handle itself (MAVLink 1, signed frames, unknown ids, bad CRCs, truncated
+or junk bytes) is handed, from that byte on, to the pymavlink parser it wraps, so those results, error counts
+and signing checks are pymavlink's own.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from operator import itemgetter
+from typing import Any
+
+from sitl.mav import mavlink
+
+MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
+HEADER_V2 = struct.Struct("<BBBBBBBHB")
+HEADER_V2_LEN = HEADER_V2.size
+CRC = struct.Struct("<H")
+CRC_LEN = CRC.size
+CRC_INIT = 0xFFFF
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
+
+
+def _crc(data: bytes | bytearray | memoryview, extra: int) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``data`` followed by the message's CRC_EXTRA byte."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(bytes((extra,)), _mcrf4xx(bytes(data), CRC_INIT))
+    crc = mavlink.x25crc(bytes(data))
+    crc.accumulate(bytes((extra,)))
+    return crc.crc
+
+
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """How one message type's unpacked wire tuple becomes its constructor's arguments."""
+
+    cls: Any
+    unpacker: struct.Struct
+    crc_extra: int
+    scalar_order: Any  # itemgetter over the wire tuple, or None when the message has arrays
+    spans: tuple[tuple[int, int], ...]  # (first wire index, length) per constructor argument
+    has_text: bool
+
+    @classmethod
+    def of(cls, msgtype: Any) -> _Layout:
+        orders, lengths = msgtype.orders, msgtype.lengths
+        spans = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
+        scalar = sum(lengths) == len(lengths)
+        getter = None
+        if scalar:
+            idx = [o for o in orders]
+            getter = itemgetter(*idx) if len(idx) > 1 else (lambda t, i=idx[0]: (t[i],))
+        return cls(msgtype, msgtype.unpacker, msgtype.crc_extra, getter, spans, "s" in msgtype.unpacker.format)
+
+
+class DatagramDecoder:
+    """Decode datagrams with ``fallback`` (a pymavlink ``MAVLink`` parser) for what is not plain MAVLink 2."""
+
+    def __init__(self, fallback: Any) -> None:
+        self.fallback = fallback
+        self._layouts: dict[int, _Layout | None] = {}
+        self.fast = 0
+        """Packets decoded here (the rest went to the fallback parser)."""
+
+    def _layout(self, msg_id: int) -> _Layout | None:
+        try:
+            return self._layouts[msg_id]
+        except KeyError:
+            t = mavlink.mavlink_map.get(msg_id)
+            lay = self._layouts[msg_id] = _Layout.of(t) if t is not None else None
+            return lay
+
+    def decode(self, data: bytes) -> list[Any]:
+        """The messages of one datagram, in order (pymavlink's ``MAVLink_bad_data`` for what does not parse)."""
+        out: list[Any] = []
+        n = len(data)
+        i = 0
+        while i < n:
+            if data[i] != MAGIC_V2 or n - i < HEADER_V2_LEN + CRC_LEN:
+                break
+            _, mlen, incompat, compat, seq, src_sys, src_comp, id_lo, id_hi = HEADER_V2.unpack_from(data, i)
+            end = i + HEADER_V2_LEN + mlen + CRC_LEN
+            msg_id = id_lo | (id_hi << 16)
+            lay = self._layout(msg_id)
+            if incompat != 0 or end > n or lay is None:
+                break
+            body_end = end - CRC_LEN
+            crc = CRC.unpack_from(data, body_end)[0]
+            if crc != _crc(data[i + 1 : body_end], lay.crc_extra):
+                break
+            size = lay.unpacker.size
+            payload = data[i + HEADER_V2_LEN : body_end]
+            if len(payload) < size:
+                payload = payload + bytes(size - len(payload))
+            elif len(payload) > size:
+                payload = payload[:size]
+            t = lay.unpacker.unpack(payload)
+            if lay.scalar_order is not None:
+                args = list(lay.scalar_order(t))
+            else:
+                args = [t[a] if ln == 1 else list(t[a : a + ln]) for a, ln in lay.spans]
+            if lay.has_text:
+                args = [a.rstrip(b"\0") if isinstance(a, bytes) else a for a in args]
+            m = lay.cls(*args)
+            msgbuf = bytearray(data[i:end])
+            m._signed = False
+            m._msgbuf = msgbuf
+            m._payload = msgbuf[6:-CRC_LEN]
+            m._crc = crc
+            m._header = mavlink.MAVLink_header(msg_id, incompat, compat, mlen, seq, src_sys, src_comp)
+            out.append(m)
+            self.fast += 1
+            i = end
+        if i < n:
+            out.extend(self.fallback.parse_buffer(data[i:]) or [])
+        return out
