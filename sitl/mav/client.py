@@ -27,6 +27,8 @@ TARGET_COMPONENT = 1
 RECV_BYTES = 65535
 MAX_DATAGRAMS_PER_POLL = 64
 LOCKSTEP_NAME = b"LOCKSTEP"
+LAND_TIMEOUT_S = 120.0
+"""``fly_lockstep`` gives up if the vehicle has not disarmed this long (simulation time) after its LAND."""
 LOCKSTEP_ON_TEXT = "Lockstep: engaged"
 """The STATUSTEXT a ``--lockstep`` SITL sends when a client's answer engages lockstep."""
 
@@ -313,6 +315,8 @@ def fly_lockstep(
             hb = next((m for m in msgs if m.get_type() == "HEARTBEAT"), None)
             if hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
                 break
+            if (frame_ms - t_follow_ms) / 1000.0 > follow_s + LAND_TIMEOUT_S:
+                raise TimeoutError(f"still armed {LAND_TIMEOUT_S:g} s after LAND")
         client.answer(frame_ms)
     else:
         raise TimeoutError(f"lockstep frames stopped in phase {phase}")
