@@ -14,11 +14,13 @@ import shlex
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from companion.pipeline import ESTIMATORS, LAWS
 from mission.report import format_table, summarize, write_json
 from mission.simulate import RunSpec, default_workers, run_many
 from mission.waypoints import MissionError, load_mission
+from sitl.linkfault import LinkFault, LinkFaultError, parse_spec
 from sitl.params import ScenarioError, load_scenario
 
 FLY_LOG_PERIOD_S = 10.0
@@ -125,6 +127,28 @@ def _fly_progress(quiet: bool):
     return show
 
 
+def _link_fault(text: str) -> LinkFault:
+    try:
+        return parse_spec(text)
+    except LinkFaultError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def link_fault_lines(runs: list[dict[str, Any]]) -> str:
+    """Per flight: the relay's counters per direction and the companion's warnings."""
+    lines = []
+    for r in runs:
+        lf = r.get("link_fault") or {}
+        cells = []
+        for d in ("forward", "reverse"):
+            c = lf.get(d)
+            cells.append(f"{d} (no counters)" if not c else
+                         f"{d} {c['dropped']}/{c['received']} dropped, {c['duplicated']} dup, {c['reordered']} reord")
+        lines.append(f"{r['attenuation']}-seed{r['seed']}: relay " + "; ".join(cells)
+                     + f"; companion warnings {r.get('companion_warnings', 0)}")
+    return "\n".join(lines)
+
+
 def cmd_fly(a: argparse.Namespace) -> int:
     from mission.fly import (
         GROUND_HANDOVER_M,
@@ -140,6 +164,7 @@ def cmd_fly(a: argparse.Namespace) -> int:
     load_mission(mission)  # a bad mission fails here, before any process starts
     runs_dir = a.runs_dir or default_runs_dir()
     extra = tuple(shlex.split(a.companion_args))
+    link_fault = getattr(a, "link_fault", None)
     handover: float | None = None
     if not any(x.startswith("--takeoff-handover-m") for x in extra):
         handover = GROUND_HANDOVER_M
@@ -160,11 +185,17 @@ def cmd_fly(a: argparse.Namespace) -> int:
             takeoff_handover_m=handover,
             companion_args=extra,
             sitl_args=tuple(shlex.split(a.sitl_args)),
+            link_fault=link_fault,
         )
         for law in a.attenuation
         for seed in range(a.first_seed, a.first_seed + a.seeds)
     ]
     transport = TRANSPORTS[a.lockstep]
+    if link_fault is not None:
+        print(f"link faults between SITL and companion: {link_fault.describe()}", file=sys.stderr)
+        if a.lockstep:
+            print("note: in lockstep, latency and jitter only cost wall time and a loss makes the SITL fall back "
+                  "to real time briefly; use --realtime for link-fault experiments", file=sys.stderr)
     try:
         runs = fly_many(specs, a.jobs, _fly_progress(a.quiet))
     except FlyError as exc:
@@ -172,10 +203,13 @@ def cmd_fly(a: argparse.Namespace) -> int:
         return 1
     title = f"{sc.name}: {sc.description} | mission {mission} | sensors {sc.sensors.profile} | {transport}"
     print(format_table(summarize([{k: v for k, v in r.items() if k != "log"} for r in runs]), title))
+    if link_fault is not None:
+        print(link_fault_lines(runs))
     print(f"flights in {runs_dir}")
     if a.json:
+        extras = {} if link_fault is None else {"link_fault": link_fault.describe()}
         write_json(a.json, sc.name, mission, transport, sc.sensors.profile, runs, runs_dir=str(runs_dir),
-                   takeoff_handover_m=handover)
+                   takeoff_handover_m=handover, **extras)
         print(f"wrote {a.json}")
     if a.plots:
         from mission.plots import plot_runs
@@ -213,6 +247,10 @@ def main(argv: list[str] | None = None) -> int:
     fly.add_argument("--model-stiffness-scale", type=float, default=1.0, help="companion's stiffness x this")
     fly.add_argument("--companion-args", default="", help="extra companion options, e.g. '--takeoff-handover-m 0'")
     fly.add_argument("--sitl-args", default="", help="extra SITL options, e.g. '--lockstep-timeout-s 5'")
+    fly.add_argument("--link-fault", type=_link_fault, default=None, metavar="SPEC",
+                     help="relay SITL <-> companion through python -m sitl.linkfault, e.g. "
+                     "'loss=0.1,jitter_ms=20,seed=3' (fields of sitl.linkfault.FaultParams; forward.X / reverse.X "
+                     "for one direction); best with --realtime")
     fly.set_defaults(func=cmd_fly)
     demo = sub.add_parser("demo", help="the five-stage flight, case 1, all three laws, over MAVLink (lockstep)")
     demo.set_defaults(func=cmd_demo)

@@ -7,6 +7,14 @@ exactly as ``simulate`` scores its in-process log: the true payload height and a
 position and the uncorrected mission reference at mission time, over mission time [0, scenario.duration_s].
 The companion log gives mission time zero (as a SITL frame) and the estimates (for ``observer_rms_m``).
 Processes and files are the edges; scoring (``score_run``) is a pure function of the two logs.
+
+With a ``link_fault`` (``fly --link-fault 'loss=0.1,jitter_ms=20,seed=3'``) a third process,
+``python -m sitl.linkfault``, sits between them: the SITL sends to the relay, the relay to the companion, and the
+companion's replies go back through it; its counters land in ``linkfault.json`` and in the run record. Real time
+(``--realtime``) is the meaningful clock for link faults. In lockstep the SITL waits for every answer, so latency
+and jitter only cost wall time, and a lost frame or answer makes it fall back to real time until the next answer
+comes: ``fly`` then shortens the SITL's ``--lockstep-timeout-s`` (``lockstep_timeout_for``) so that a loss costs
+a short stall rather than a second, and the flight is no longer reproducible.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ import numpy as np
 from mission.metrics import compute_metrics, first_stage_end_s
 from mission.simulate import companion_config_name
 from mission.waypoints import load_mission
+from sitl.linkfault import LinkFault
 from sitl.params import Scenario, load_scenario
 from sitl.reference import Trajectory
 
@@ -39,6 +48,11 @@ COMPANION_LOG = "companion.jsonl"
 SITL_TLOG = "sitl.tlog"
 SITL_OUT = "sitl.out"
 COMPANION_OUT = "companion.out"
+LINKFAULT_STATS = "linkfault.json"
+LINKFAULT_OUT = "linkfault.out"
+LINKFAULT_LOCKSTEP_TIMEOUT_S = 0.05
+"""SITL ``--lockstep-timeout-s`` floor with a link fault: a lost frame or answer costs this much wall time
+(plus twice the worst round trip), well under the companion's 0.5 s stale-telemetry limit."""
 POLL_S = 0.25
 STOP_TIMEOUT_S = 10.0
 TIME_TOL_S = 1e-6
@@ -49,6 +63,8 @@ STAGE_TOL_M = 0.5
 """A stage counts as visited when the true UAV comes within this of the stage's end point (after the last)."""
 LANDED_Z_M = 0.1
 STATE_COLUMNS = 14
+MAX_WARNINGS_KEPT = 20
+"""Companion warnings (failsafes, lockstep fallbacks) copied into a run record, the first ones; all are counted."""
 GROUND_HANDOVER_M = 0.0
 """Companion ``--takeoff-handover-m`` for this SITL: it lets GUIDED targets take the take-off over at the ground,
 so the companion streams the mission's climb from the first frame in the air, as ``simulate`` flies it."""
@@ -87,11 +103,25 @@ class FlySpec:
     """Passed to the companion (None: its default); ``python -m mission fly`` sets ``GROUND_HANDOVER_M``."""
     companion_args: tuple[str, ...] = ()
     sitl_args: tuple[str, ...] = ()
+    link_fault: LinkFault | None = None
+    """A ``sitl.linkfault`` relay between SITL and companion (None: they talk directly)."""
     python: str = field(default=sys.executable)
 
     @property
     def name(self) -> str:
         return f"{self.law}-seed{self.seed}"
+
+
+def worst_round_trip_s(lf: LinkFault) -> float:
+    """The longest delay (s) a datagram and its answer can get from the relay, there and back."""
+    return sum((p.latency_ms + p.jitter_ms + (p.reorder_ms if p.reorder else 0.0)) / MS_PER_S
+               for p in (lf.forward, lf.reverse))  # fmt: skip
+
+
+def lockstep_timeout_for(lf: LinkFault) -> float:
+    """SITL ``--lockstep-timeout-s`` behind a link fault: long enough for any delayed answer, short enough that a
+    lost one costs little (it must also stay well under the companion's ``--stale-s``)."""
+    return LINKFAULT_LOCKSTEP_TIMEOUT_S + 2.0 * worst_round_trip_s(lf)
 
 
 def sitl_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
@@ -101,7 +131,18 @@ def sitl_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
     cmd += ["--lockstep"] if spec.lockstep else ["--speedup", "1"]
     if spec.sensors:
         cmd += ["--sensors", spec.sensors]
+    if (spec.lockstep and spec.link_fault is not None
+            and not any(x.startswith("--lockstep-timeout-s") for x in spec.sitl_args)):
+        cmd += ["--lockstep-timeout-s", f"{lockstep_timeout_for(spec.link_fault):.6g}"]
     return cmd + list(spec.sitl_args)
+
+
+def relay_command(spec: FlySpec, listen_port: int, companion_port: int) -> list[str]:
+    """``python -m sitl.linkfault`` from the SITL's port to the companion's, counters into the run folder."""
+    assert spec.link_fault is not None
+    return [spec.python, "-m", "sitl.linkfault", "--listen", f"udpin:{LOOPBACK}:{listen_port}",
+            "--to", f"udpout:{LOOPBACK}:{companion_port}", "--stats", str(spec.run_dir / LINKFAULT_STATS),
+            *spec.link_fault.to_args()]  # fmt: skip
 
 
 def companion_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
@@ -149,6 +190,7 @@ class Flight:
         self.sc = load_scenario(spec.scenario, sensors=spec.sensors)
         self.sitl: subprocess.Popen | None = None
         self.comp: subprocess.Popen | None = None
+        self.relay: subprocess.Popen | None = None
         self.wall0 = 0.0
         self.wall_s = math.nan
         self._files: list[IO[str]] = []
@@ -160,6 +202,15 @@ class Flight:
         self.timeout_s = spec.timeout_s or (
             LOCKSTEP_TIMEOUT_S if spec.lockstep else 1.5 * (mission_t or self.sc.duration_s) + REALTIME_MARGIN_S
         )
+        if spec.lockstep and spec.link_fault is not None and not spec.timeout_s:
+            # every frame waits a round trip, every lost frame or answer a lockstep timeout
+            lf = spec.link_fault
+            frames = (mission_t or self.sc.duration_s) * self.sc.sensors.telemetry_rate_hz
+            p_lost = 1.0 - (1.0 - lf.forward.loss) * (1.0 - lf.reverse.loss)
+            self.timeout_s += 2.0 * frames * (worst_round_trip_s(lf) + p_lost * lockstep_timeout_for(lf))
+
+    def processes(self) -> list[subprocess.Popen]:
+        return [p for p in (self.comp, self.relay, self.sitl) if p is not None]
 
     def start(self) -> None:
         d = self.spec.run_dir
@@ -170,10 +221,17 @@ class Flight:
         s_out = open(d / SITL_OUT, "w")  # noqa: SIM115
         self._files = [c_out, s_out]
         self.wall0 = time.perf_counter()
-        # the companion binds the port first, then the SITL starts sending to it
+        # the companion binds the port first, then the relay (if any), then the SITL starts sending
         self.comp = subprocess.Popen(companion_command(self.spec, self.sc, port), cwd=ROOT, env=env,
                                      stdout=c_out, stderr=subprocess.STDOUT)
-        self.sitl = subprocess.Popen(sitl_command(self.spec, self.sc, port), cwd=ROOT, env=env,
+        sitl_port = port
+        if self.spec.link_fault is not None:
+            sitl_port = free_udp_port()
+            r_out = open(d / LINKFAULT_OUT, "w")  # noqa: SIM115
+            self._files.append(r_out)
+            self.relay = subprocess.Popen(relay_command(self.spec, sitl_port, port), cwd=ROOT, env=env,
+                                          stdout=r_out, stderr=subprocess.STDOUT)
+        self.sitl = subprocess.Popen(sitl_command(self.spec, self.sc, sitl_port), cwd=ROOT, env=env,
                                      stdout=s_out, stderr=subprocess.STDOUT)
 
     def done(self) -> bool:
@@ -183,7 +241,8 @@ class Flight:
         if time.perf_counter() - self.wall0 > self.timeout_s:
             _stop(self.comp)
             return True
-        if self.sitl.poll() is not None:  # the SITL died: the companion exits on link loss within seconds
+        if self.sitl.poll() is not None or (self.relay is not None and self.relay.poll() is not None):
+            # the SITL (or the relay) died: the companion exits on link loss within seconds
             try:
                 self.comp.wait(STOP_TIMEOUT_S)
             except subprocess.TimeoutExpired:
@@ -210,6 +269,7 @@ class Flight:
         self.wall_s = time.perf_counter() - self.wall0
         comp_rc = self.comp.wait()
         sitl_rc = _stop(self.sitl)
+        relay_rc = _stop(self.relay) if self.relay is not None else None
         for f in self._files:
             f.close()
         d = self.spec.run_dir
@@ -222,7 +282,19 @@ class Flight:
         rec["wall_s"] = self.wall_s
         rec["rtf"] = rec["flight_s"] / self.wall_s if self.wall_s > 0 else math.inf
         rec["sitl_exit"] = sitl_rc
+        if self.spec.link_fault is not None:
+            rec["link_fault"] = read_link_stats(d, self.spec.link_fault, relay_rc)
         return rec
+
+
+def read_link_stats(run_dir: Path, lf: LinkFault, relay_rc: int | None) -> dict[str, Any]:
+    """The relay's configuration and counters (``linkfault.json``; counters None if it wrote none)."""
+    out: dict[str, Any] = {"spec": lf.describe(), "exit": relay_rc}
+    try:
+        stats = json.loads((run_dir / LINKFAULT_STATS).read_text())
+    except (OSError, ValueError):
+        return {**out, "forward": None, "reverse": None}
+    return {**out, **{k: stats.get(k) for k in ("forward", "reverse", "wall_s")}}
 
 
 class LogTail:
@@ -357,6 +429,8 @@ def score_run(run_dir: Path, sc: Scenario, mission: str, law: str, seed: int, ke
         zp_at_hat_m=zp_at_hat,
     )
     start, end = clog.get("start", {}), clog.get("end", {})
+    warnings = [{"t": e.get("t"), "text": e.get("text")} for e in clog["events"]
+                if e.get("level") in ("warning", "error")]  # fmt: skip
     rec: dict[str, Any] = {
         "attenuation": law,
         "seed": seed,
@@ -372,6 +446,8 @@ def score_run(run_dir: Path, sc: Scenario, mission: str, law: str, seed: int, ke
         "bad_datagrams": end.get("bad_datagrams"),
         "diverged": end.get("diverged"),
         "mission_t0_ms": fl["mission_t0_ms"],
+        "companion_warnings": len(warnings),
+        "companion_warning_texts": warnings[:MAX_WARNINGS_KEPT],
     }
     if keep_log:
         rec["log"] = plot_log(truth, win, t, ref_arr, stage, clog, c_t, ok, idx, sc)
@@ -446,9 +522,8 @@ def fly_many(
                 status(done, len(specs), [fl.status() for _, fl in active])
     finally:
         for _, fl in active:
-            for p in (fl.comp, fl.sitl):
-                if p is not None:
-                    _stop(p)
+            for p in fl.processes():
+                _stop(p)
     if errors:
         raise FlyError("\n".join(errors))
     return out  # type: ignore[return-value]
