@@ -54,6 +54,14 @@ class Estimator(Protocol):
     def update(self, tel: Telemetry) -> Estimate | None: ...
 
 
+def finite_samples(tel: Telemetry) -> bool:
+    """Whether every measured value an estimator uses is finite (a garbage sample is skipped, not ingested)."""
+    vals = (*tel.pos_m, *tel.vel_m_s, *tel.att_rad, tel.thrust_n)
+    if math.isfinite(tel.accel_t_s):
+        vals = (*vals, *tel.accel_m_s2)
+    return all(math.isfinite(v) for v in vals)
+
+
 def vertical_inputs(tel: Telemetry, g_m_s2: float) -> tuple[float, float]:
     """Vertical thrust u = U1 cos(phi) cos(theta) (N) and world vertical acceleration a_z (m/s^2) of a frame."""
     ph, th = tel.att_rad[0], tel.att_rad[1]
@@ -135,7 +143,7 @@ class ReducedOrderObserver:
 
     def update(self, tel: Telemetry) -> Estimate | None:
         t = min(tel.vel_t_s, tel.pos_t_s)
-        if not math.isfinite(t) or not math.isfinite(tel.thrust_t_s):
+        if not math.isfinite(t) or not math.isfinite(tel.thrust_t_s) or not finite_samples(tel):
             return None
         if t > self._t + MIN_DT_S:
             y = np.array([tel.vel_m_s[2], tel.pos_m[2]])
@@ -236,6 +244,7 @@ class PayloadKalman:
         self.nis = 0.0
         self.outliers = 0
         self.late_samples = 0
+        self.rejected_samples = 0
 
     def _mats(self, dt: float) -> tuple[np.ndarray, ...]:
         key = round(dt * DT_KEY_SCALE)
@@ -272,6 +281,9 @@ class PayloadKalman:
 
     def update(self, tel: Telemetry) -> Estimate | None:
         if not (math.isfinite(tel.pos_t_s) and math.isfinite(tel.vel_t_s) and math.isfinite(tel.thrust_t_s)):
+            return None
+        if not finite_samples(tel):
+            self.rejected_samples += 1
             return None
         if not self._started:
             self._start(tel)

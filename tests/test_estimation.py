@@ -158,3 +158,30 @@ def test_metrics_from_truth_only(case1_runs) -> None:
     # the printed index carries the static sag for the whole flight; the dynamic one does not
     assert m.iae_lit_m_s > 0.8 * sc.sag_m * sc.duration_s
     assert m.iae_dyn_m_s < 0.1 * m.iae_lit_m_s
+
+
+@pytest.mark.parametrize("kind", ["kalman", "observer"])
+def test_non_finite_samples_are_skipped_not_ingested(kind: str) -> None:
+    """A garbage frame (inf attitude, NaN acceleration) gives no estimate and leaves the filter as it was."""
+    from sitl.telemetry import Telemetry
+
+    cfg = load_config("case1", sensors="ideal")
+    est_obj = (
+        PayloadKalman(cfg.model, cfg.kalman) if kind == "kalman" else ReducedOrderObserver(cfg.model, cfg.observer)
+    )
+    m = cfg.model
+    g = m.g_m_s2
+    base = dict(pos_m=(0.0, 0.0, 0.0), vel_m_s=(0.0, 0.0, 0.0), thrust_n=m.total_mass_kg * g)
+    good = dict(att_rad=(0.0, 0.0, 0.0), accel_m_s2=(0.0, 0.0, g))
+    bad = [dict(att_rad=(math.inf, 0.0, 0.0), accel_m_s2=(0.0, 0.0, g)),
+           dict(att_rad=(0.0, 0.0, 0.0), accel_m_s2=(0.0, math.nan, g))]
+    for k in range(12):
+        ts = 0.01 * k
+        fields = bad[k % 2] if k in (4, 5, 9) else good
+        tel = Telemetry(t_s=ts, pos_t_s=ts, vel_t_s=ts, accel_t_s=ts, thrust_t_s=ts, att_t_s=ts, **base, **fields)
+        est = est_obj.update(tel)
+        if fields is good:
+            assert est is not None and math.isfinite(est.zp_m)
+        else:
+            assert est is None
+    assert est.zp_m == pytest.approx(-m.rest_length_m - m.sag_m, abs=1e-3)
