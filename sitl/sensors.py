@@ -64,10 +64,11 @@ class SensorSuite:
         self._ch = {
             name: _Channel(getattr(params, name), 1.0 / getattr(params, name).rate_hz) for name in CHANNELS
         }
+        self._next_due_s = 0.0
 
     def due(self, t_s: float) -> bool:
         """Whether any channel takes a sample at time t_s."""
-        return any(t_s + TIME_EPS_S >= ch.next_t_s for ch in self._ch.values())
+        return t_s + TIME_EPS_S >= self._next_due_s
 
     def accel_due(self, t_s: float) -> bool:
         return t_s + TIME_EPS_S >= self._ch["accel"].next_t_s
@@ -103,6 +104,7 @@ class SensorSuite:
             else:
                 vals = (thrust_cmd_n,)
             ch.pending.append((t_s + ch.spec.latency_s, t_s, self._corrupt(ch.spec, vals)))
+        self._next_due_s = min(ch.next_t_s for ch in self._ch.values())
 
     def poll(self, t_s: float) -> None:
         """Deliver every sample whose latency has elapsed by t_s."""
