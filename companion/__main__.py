@@ -35,6 +35,7 @@ from companion.mavlink_io import MavlinkLink  # noqa: E402
 from companion.pipeline import ESTIMATORS, LAWS  # noqa: E402
 from mission.waypoints import MissionError  # noqa: E402
 from sitl.endpoint import Endpoint, EndpointError  # noqa: E402
+from sitl.mav.signing import SigningKeyError, load_key  # noqa: E402
 from sitl.tomlconfig import ScenarioError  # noqa: E402
 
 PROG = "payload-companion"
@@ -83,6 +84,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_HANDOVER_M,
         help="reference height above home at which the companion takes over from the autopilot's take-off",
     )
+    ap.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="MAVLink 2 signing key (64 hex digits, 32 bytes or a passphrase): sign all we send, accept only signed",
+    )
     ap.add_argument("--system-id", type=int, default=1, help="our MAVLink system id")
     ap.add_argument("--component-id", type=int, default=191, help="our MAVLink component id (onboard computer)")
     ap.add_argument("--stale-s", type=_positive, default=fs.stale_s, help="position age that counts as stale")
@@ -125,13 +132,14 @@ def options_from_args(a: argparse.Namespace) -> DaemonOptions:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        key = load_key(args.signing_key) if args.signing_key is not None else None
         opts = options_from_args(args)
         plan = build_plan(opts)
-    except (EndpointError, MissionError, ScenarioError, ValueError, OSError) as exc:
+    except (EndpointError, MissionError, ScenarioError, SigningKeyError, ValueError, OSError) as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        link = MavlinkLink(Endpoint.parse(opts.endpoint), opts.system_id, opts.component_id)
+        link = MavlinkLink(Endpoint.parse(opts.endpoint), opts.system_id, opts.component_id, key)
     except OSError as exc:
         print(f"{PROG}: cannot open {opts.endpoint}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -152,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         return daemon.run()
     finally:
         link.close()
+        if link.verifier is not None:
+            print(f"{PROG}: {link.verifier.summary()}", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,10 @@
 
 ``MavlinkLink`` owns the socket: it parses each datagram on its own (a datagram never continues in the next),
 counts and drops what does not parse, and remembers where each system/component last sent from, so replies go
-to the autopilot and not to whoever else writes to our port. The functions below it are pure: MAVLink messages
+to the autopilot and not to whoever else writes to our port. With a signing key it signs everything it sends and
+drops (and counts) every message that is not signed with that key, replayed ones included (only RADIO_STATUS is
+accepted unsigned, as ArduPilot does: a HEARTBEAT chooses the autopilot's address, so it must be signed). The
+functions below it are pure: MAVLink messages
 (NED, body FRD, ms/µs of boot time) in, ``sitl.telemetry`` types (z-up world, body FLU, seconds) out, and back.
 Every frame conversion goes through ``sitl.frames``.
 """
@@ -24,9 +27,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from sitl.endpoint import Endpoint  # noqa: E402
 from sitl.frames import body_frd_to_flu, euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned  # noqa: E402
+from sitl.mav.signing import ACCEPTED, Signer, Verifier  # noqa: E402
 from sitl.telemetry import Target, Telemetry  # noqa: E402
 
-"""pymavlink reads ``udp:HOST:PORT`` as ``udpin``."""
 RECV_BYTES = 65535
 SOCKET_BUFFER_BYTES = 1 << 20
 MAX_DATAGRAMS_PER_POLL = 512
@@ -35,6 +38,10 @@ US_PER_S = 1e6
 STATUSTEXT_LEN = 50
 LOCKSTEP_NAME = b"LOCKSTEP"
 _HEADER_LEN = mavlink.HEADER_LEN_V1 + 2
+UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+"""With a signing key, the only message accepted unsigned (a radio cannot sign; it commands nothing)."""
+SIGNING_LINK_ID = 0
+"""Our signature's link id (one link)."""
 
 TELEMETRY_TYPES = ("ATTITUDE", "LOCAL_POSITION_NED", "HIGHRES_IMU", "ATTITUDE_TARGET")
 """The four streams a ``Telemetry`` frame is built from."""
@@ -70,10 +77,10 @@ class MavlinkLink:
     ``udpout`` sends to HOST:PORT from an ephemeral port (where the replies come back).
 
     Every message returned by ``poll`` carries ``rx_s`` (perf_counter at its datagram's arrival) and
-    ``rx_addr``.
+    ``rx_addr``. ``signing_key`` (32 bytes): sign what we send, return only what is signed with it.
     """
 
-    def __init__(self, endpoint: Endpoint, system_id: int, component_id: int) -> None:
+    def __init__(self, endpoint: Endpoint, system_id: int, component_id: int, signing_key: bytes | None = None) -> None:
         self.endpoint = endpoint
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
@@ -99,6 +106,9 @@ class MavlinkLink:
         self.bad_datagrams = 0
         self.tx_messages = 0
         self.tx_errors = 0
+        self.signer = Signer(signing_key) if signing_key is not None else None
+        self.verifier = Verifier(self.signer, UNSIGNED_ACCEPTED) if self.signer is not None else None
+        """With a key: every verdict counted (``verifier.rejected``: messages dropped as unsigned/forged/replayed)."""
         self.last_send_s = 0.0
         """perf_counter just before the latest sendto (the moment a setpoint leaves us)."""
 
@@ -144,6 +154,8 @@ class MavlinkLink:
             if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                 bad = True
                 continue
+            if self.verifier is not None and self.verifier.check(m.get_msgbuf(), m.get_msgId()) not in ACCEPTED:
+                continue
             m.rx_s = rx_s
             m.rx_addr = addr
             self.addr_of[(m.get_srcSystem(), m.get_srcComponent())] = addr
@@ -155,6 +167,8 @@ class MavlinkLink:
         """Pack and send one message to the peer; False if there is none yet or the send failed."""
         if self.peer is None:
             return False
+        if self.signer is not None:
+            self.signer.prepare(self.enc, SIGNING_LINK_ID)
         buf = msg.pack(self.enc)
         self.enc.seq = (self.enc.seq + 1) & 0xFF
         self.last_send_s = time.perf_counter()

@@ -20,6 +20,7 @@ from sitl.endpoint import Endpoint, EndpointError  # noqa: E402
 from sitl.mav.links import PortInUseError  # noqa: E402
 from sitl.mav.params import FlightConfig  # noqa: E402
 from sitl.mav.server import ServerOptions, SitlServer  # noqa: E402
+from sitl.mav.signing import SigningKeyError, load_key  # noqa: E402
 from sitl.params import ScenarioError, load_scenario  # noqa: E402
 
 DEFAULT_OUTS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
@@ -88,6 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--tlog", metavar="PATH", help="MAVProxy-format log of all MAVLink traffic in and out")
     ap.add_argument("--duration-s", type=_positive, default=None, help="exit after this much simulation time")
+    ap.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="MAVLink 2 signing key (64 hex digits, 32 bytes or a passphrase): sign output, accept signed input only",
+    )
     ap.add_argument("--verbose", action="store_true", help="print STATUSTEXT and lockstep events on stderr")
     return ap
 
@@ -106,6 +113,7 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         if truth_out.kind != "udpout":
             raise EndpointError(f"--truth-out takes udpout:HOST:PORT, got {truth_out}")
     scenario = load_scenario(args.scenario, sensors=args.sensors)
+    key = load_key(args.signing_key) if args.signing_key is not None else None
     return ServerOptions(
         scenario=scenario,
         seed=args.seed,
@@ -119,6 +127,7 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         duration_s=args.duration_s,
         lockstep_timeout_s=args.lockstep_timeout_s,
         config=FlightConfig(),
+        signing_key=key,
     )
 
 
@@ -126,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         opts = options_from_args(args)
-    except (EndpointError, ScenarioError, ValueError) as exc:
+    except (EndpointError, ScenarioError, SigningKeyError, ValueError) as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     log = (lambda s: print(f"{PROG}: {s}", file=sys.stderr, flush=True)) if args.verbose else None
@@ -146,9 +155,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     clock = "lockstep" if opts.lockstep else f"speedup {opts.speedup:g}"
     links = " ".join(str(e) for e in (*opts.outs, *opts.listens))
+    signed = ", signed" if opts.signing_key is not None else ""
     print(
         f"{PROG}: {opts.scenario.name} ({opts.scenario.sensors.profile} sensors) seed {opts.seed}, {clock}, "
-        f"links {links}",
+        f"links {links}{signed}",
         flush=True,
     )
     try:

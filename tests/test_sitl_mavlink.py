@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,7 @@ from sitl.mav import mavlink
 from sitl.mav.client import (
     MASK_ACC,
     MASK_POS,
+    MASK_POS_VEL,
     MASK_POS_VEL_ACC,
     MASK_VEL,
     MavClient,
@@ -26,6 +28,7 @@ from sitl.mav.client import (
 M = mavlink
 ACCEPTED = M.MAV_RESULT_ACCEPTED
 TRUTH_FIELDS = 20
+ZERO = (0.0, 0.0, 0.0)
 
 
 def _out(port: int) -> list[str]:
@@ -536,3 +539,238 @@ def test_land_detector_needs_a_second_at_the_ground_not_climbing() -> None:
     assert not c.flying and c.armed  # landed in GUIDED: disarmed after DISARM_DELAY
     run(10.5)
     assert not c.armed
+
+
+# ------------------------------------------------------------------ setpoint validation and failsafes
+def _copter_in_air(config=None, alt_m: float = 10.0):
+    """An in-process Copter hovering at ``alt_m`` after its take-off; (copter, texts, run(seconds))."""
+    from sitl.mav.copter import Copter
+    from sitl.mav.params import FlightConfig, ParamState
+    from sitl.params import load_scenario
+
+    texts: list[str] = []
+    c = Copter(ParamState(load_scenario("case1"), config or FlightConfig()), 0, lambda _sev, text: texts.append(text))
+    assert (c.set_mode(M.COPTER_MODE_GUIDED), c.arm(), c.request_takeoff(alt_m)) == (ACCEPTED,) * 3
+    now = 0
+
+    def run(seconds: float) -> None:
+        nonlocal now
+        for _ in range(round(seconds * 1e6 / c.tick_us)):
+            c.step(now)
+            now += c.tick_us
+
+    while c.landed_state != M.MAV_LANDED_STATE_IN_AIR:
+        run(0.1)
+    return c, texts, run
+
+
+def test_setpoint_validation_keeps_the_last_valid_target() -> None:
+    """Non-finite, too fast, outside the fence box, too far a jump: refused, counted, the last target stays."""
+    from sitl.mav.copter import GuidedTarget, TargetResult, fence_violation
+    from sitl.mav.params import FlightConfig
+
+    c, texts, run = _copter_in_air()
+    held = lambda: c.vehicle.autopilot.held.target  # noqa: E731
+
+    def send(mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)) -> int:
+        return c.guided_target(GuidedTarget(M.MAV_FRAME_LOCAL_NED, mask, pos, vel, acc, 0.0, 0.0))
+
+    assert send(MASK_POS_VEL_ACC, (1.0, 0.0, -10.0), (0.5, 0.0, 0.0)) == TargetResult.APPLIED
+    good = held()
+    refused = (
+        (MASK_POS_VEL_ACC, (1.0, 0.0, -10.0), (math.inf, 0.0, 0.0), (0.0, 0.0, 0.0), "non-finite"),
+        (MASK_POS, (math.nan, 0.0, -10.0), ZERO, ZERO, "non-finite"),
+        (MASK_VEL, ZERO, (0.0, 25.0, 0.0), ZERO, "vel/acc"),
+        (MASK_ACC, ZERO, ZERO, (0.0, 0.0, 3e38), "vel/acc"),
+        (MASK_POS, (301.0, 0.0, -10.0), ZERO, ZERO, "fence"),
+        (MASK_POS, (0.0, -300.5, -10.0), ZERO, ZERO, "fence"),
+        (MASK_POS, (0.0, 0.0, -101.0), ZERO, ZERO, "fence"),
+        (MASK_POS, (0.0, 0.0, 10.5), ZERO, ZERO, "fence"),  # below the fence floor, 10 m under the ground
+        (MASK_POS, (45.0, 30.0, -10.0), ZERO, ZERO, "jump"),
+    )
+    for mask, pos, vel, acc, _why in refused:
+        assert send(mask, pos, vel, acc) == TargetResult.REJECTED
+        assert held() == good  # the last valid target, velocity included, is kept
+    want = {"mask/frame": 0, "non-finite": 2, "vel/acc": 2, "fence": 4, "jump": 1}
+    assert c.rejections == want and c.rejected_targets == 9
+    assert [t for t in texts if "bad SET_POSITION_TARGET" in t] == ["Guided: bad SET_POSITION_TARGET non-finite (1)"]
+    run(1.0)
+    assert send(MASK_POS, (30.0, 30.0, -10.0)) == TargetResult.APPLIED  # 43 m away: within PLD_TGT_JUMP
+    assert send(MASK_POS, (1.0, 0.0, -10.0)) == TargetResult.APPLIED
+    assert send(M.POSITION_TARGET_TYPEMASK_FORCE_SET | MASK_ACC) == TargetResult.REJECTED  # malformed: stop
+    assert c.rejections["mask/frame"] == 1 and c.shaping is not None  # braking from the vehicle's velocity
+    assert texts[-1] == "Guided: bad SET_POSITION_TARGET mask/frame (10)"  # a second later: reported again
+    run(1.0)
+    assert c.shaping is None and held().vel_m_s == (0.0, 0.0, 0.0)
+    # the box and the jump limit are parameters (PLD_FENCE_ENABLE 0: no box; PLD_TGT_JUMP 0: no limit)
+    cfg = FlightConfig()
+    assert fence_violation(cfg, (0.0, 0.0, 100.0)) is None
+    assert fence_violation(cfg, (0.0, 0.0, 100.5)) == "altitude 100.5 m outside [-10, 100]"
+    assert fence_violation(replace(cfg, fence_enable=0), (1e4, 0.0, 0.0)) is None
+    c.params = replace(c.params, config=replace(cfg, fence_enable=0, target_jump_max_m=0.0))
+    assert send(MASK_POS, (400.0, 0.0, -10.0)) == TargetResult.APPLIED
+    c.params = replace(c.params, config=cfg)
+
+
+def test_takeoff_above_the_fence_is_refused() -> None:
+    from sitl.mav.copter import Copter
+    from sitl.mav.params import FlightConfig, ParamState
+    from sitl.params import load_scenario
+
+    texts: list[str] = []
+    c = Copter(ParamState(load_scenario("case1"), FlightConfig()), 0, lambda _sev, text: texts.append(text))
+    assert (c.set_mode(M.COPTER_MODE_GUIDED), c.arm()) == (ACCEPTED,) * 2
+    assert c.request_takeoff(150.0) == M.MAV_RESULT_FAILED
+    assert texts[-1] == "Takeoff: 150 m above fence 100 m" and c.rejections["fence"] == 1
+    assert c.request_takeoff(100.0) == ACCEPTED
+
+
+def test_setpoint_loss_failsafe_lands_only_after_targets() -> None:
+    """PLD_FS_GUID_TIME: LAND once no valid target came for that long, in a GUIDED flight that had targets."""
+    from sitl.mav.copter import GuidedTarget
+    from sitl.mav.params import FlightConfig
+
+    c, texts, run = _copter_in_air(FlightConfig(guided_fs_time_s=2.0), alt_m=3.0)
+    run(5.0)  # hovering after the take-off without a target ever: not a companion failure
+    assert c.mode == M.COPTER_MODE_GUIDED and c.failsafe_lands == 0
+    tgt = GuidedTarget(M.MAV_FRAME_LOCAL_NED, MASK_POS, (0.0, 0.0, -3.0), ZERO, ZERO, 0.0, 0.0)
+    c.guided_target(tgt)
+    run(1.9)
+    c.guided_target(replace(tgt, pos=(math.nan, 0.0, -3.0)))  # a refused target does not count
+    run(0.2)
+    assert c.mode == M.COPTER_MODE_LAND and c.failsafe_lands == 1
+    assert "Failsafe: no GUIDED target for 2 s, LAND" in texts
+    run(8.0)
+    assert not c.armed and texts[-1] == "Disarming motors"
+    c2, _, run2 = _copter_in_air(FlightConfig(), alt_m=3.0)  # PLD_FS_GUID_TIME 0 (default): hold for ever
+    c2.guided_target(tgt)
+    run2(20.0)
+    assert c2.mode == M.COPTER_MODE_GUIDED and c2.flying
+
+
+def test_fence_parameters_and_refusals_over_mavlink(start_sitl) -> None:
+    port = free_udp_port()
+    sitl = start_sitl("--speedup", "10", *_out(port))
+    with MavClient(port) as c:
+        assert c.wait_heartbeat(10) is not None
+        assert c.param_set("PLD_FENCE_NMIN", 400.0).param_value == -300.0  # past PLD_FENCE_NMAX: refused
+        assert c.latest["STATUSTEXT"].text == "PLD_FENCE_NMIN must be below PLD_FENCE_NMAX"
+        assert c.param_set("PLD_FENCE_NMAX", 20.0).param_value == 20.0
+        assert c.param_set("PLD_TGT_VMAX", 0.0).param_value == 20.0  # out of range
+        assert c.set_message_interval(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 20) == ACCEPTED
+        assert c.set_message_interval(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 20) == ACCEPTED
+        assert (c.set_mode(M.COPTER_MODE_GUIDED), c.arm(), c.takeoff(5.0)) == (ACCEPTED,) * 3
+        assert c.recv_match("EXTENDED_SYS_STATE", lambda m: m.landed_state == M.MAV_LANDED_STATE_IN_AIR, 20)
+        c.position_target(0, MASK_POS, (10.0, 2.0, -5.0))
+        c.position_target(0, MASK_POS, (25.0, 2.0, -5.0))  # beyond PLD_FENCE_NMAX 20 m
+        text = c.recv_match("STATUSTEXT", lambda m: "bad SET_POSITION_TARGET" in m.text, 3)
+        assert text is not None and text.text == "Guided: bad SET_POSITION_TARGET fence (1)"
+        c.poll(0.3)
+        tgt = c.recv_match("POSITION_TARGET_LOCAL_NED", timeout_s=2)
+        assert (tgt.x, tgt.y, tgt.z) == pytest.approx((10.0, 2.0, -5.0))
+    sitl.send_signal(signal.SIGTERM)
+    out, _ = sitl.communicate(timeout=10)
+    assert "rejected targets 1 (fence 1); failsafe LAND 0" in out, out
+
+
+def test_stops_and_land_entry_are_shaped() -> None:
+    """A stop brakes along a velocity ramp (no step for the paper's autopilot), LAND ramps its descent rate."""
+    from sitl.mav.copter import LAND_ACCEL_Z_M_S2, SHAPE_ACCEL_XY_M_S2, GuidedTarget, VelocityRamp
+    from sitl.mav.params import FlightConfig
+
+    ramp = VelocityRamp.start(2.0, (1.0, 2.0, 3.0), (1.5, 0.0, 0.4), (0.0, 0.0, -1.0), 0.3, LAND_ACCEL_Z_M_S2)
+    start, end = ramp.target(2.0), ramp.target(2.0 + max(ramp.durations_s))
+    assert start.pos_m == (1.0, 2.0, 3.0) and start.vel_m_s == pytest.approx((1.5, 0.0, 0.4))
+    assert end.vel_m_s == pytest.approx((0.0, 0.0, -1.0)) and end.acc_m_s2 == (0.0, 0.0, 0.0)
+    peak = [ramp.target(2.0 + ramp.durations_s[i] / 2).acc_m_s2[i] for i in (0, 2)]
+    assert peak == pytest.approx([-SHAPE_ACCEL_XY_M_S2, -LAND_ACCEL_Z_M_S2])
+    assert end.pos_m[0] == pytest.approx(1.0 + 1.5 * ramp.durations_s[0] / 2)  # stops in v * T / 2
+    assert VelocityRamp.start(0.0, ZERO, (0.01, 0.0, 0.5), ZERO, 0.0, None).durations_s == (0.0, 0.0, 0.0)
+
+    cfg = FlightConfig(guid_timeout_s=0.2, land_speed_cm_s=200.0)
+    c, _texts, run = _copter_in_air(cfg, alt_m=5.0)
+    speed = 1.5
+
+    def cruise() -> None:  # north at 1.5 m/s (after a 1 s half-cosine speed-up) for 3 s, one target per frame
+        x0 = c.vehicle.plant.state[0]
+        for k in range(300):
+            tau = k * 0.01
+            r = min(tau, 1.0)
+            x = x0 + speed / 2 * (r - math.sin(math.pi * r) / math.pi) + speed * (tau - r)
+            v = speed / 2 * (1 - math.cos(math.pi * r))
+            c.guided_target(GuidedTarget(M.MAV_FRAME_LOCAL_NED, MASK_POS_VEL, (x, 0, -5.0), (v, 0, 0), ZERO, 0, 0))
+            run(0.01)
+        assert c.vehicle.plant.state[7] == pytest.approx(speed, abs=0.1)
+
+    def max_tilt_over(seconds: float) -> float:
+        tilt = 0.0
+        for _ in range(round(seconds / 0.01)):
+            run(0.01)
+            tilt = max(tilt, abs(c.vehicle.plant.state[3]), abs(c.vehicle.plant.state[4]))
+            if not c.flying:
+                break
+        return tilt
+
+    cruise()
+    tilt = max_tilt_over(3.0)  # no target any more: GUID_TIMEOUT, then a braking ramp
+    held = c.vehicle.autopilot.held.target
+    s = c.vehicle.plant.state
+    assert held.vel_m_s == (0.0, 0.0, 0.0) and abs(s[7]) < 0.02 and tilt < 0.3
+    assert s[0] - held.pos_m[0] == pytest.approx(0.0, abs=0.05)  # no overshoot
+    cruise()
+    assert c.set_mode(M.COPTER_MODE_LAND) == ACCEPTED  # at 1.5 m/s, LAND_SPEED 2 m/s
+    tilt = max_tilt_over(8.0)
+    assert not c.flying and not c.armed and tilt < 0.35  # unshaped: 0.49 rad here, 4.9 m overshoot above
+
+
+def test_out_of_range_ids_and_strangers_on_an_out_port(start_sitl) -> None:
+    """Fuzz findings F1/F3: message ids and intervals that do not fit their fields are refused, not raised; a
+    ``udpout`` link hears only its peer."""
+    port = free_udp_port()
+    sitl = start_sitl("--speedup", "10", *_out(port))
+    with MavClient(port) as c:
+        assert c.wait_heartbeat(10) is not None
+        for mid in (65536.0, -1.0, 1e9):
+            assert c.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, mid) == M.MAV_RESULT_FAILED
+        assert c.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE) == ACCEPTED
+        assert c.recv_match("MESSAGE_INTERVAL").interval_us == -1
+        assert c.set_message_interval(M.MAVLINK_MSG_ID_ATTITUDE, 1e-7) == M.MAV_RESULT_FAILED  # 1e13 µs
+        c.send(M.MAVLink_mission_count_message(1, 1, 1, 0))
+        assert c.recv_match("MISSION_REQUEST_INT").seq == 0
+        c.send(M.MAVLink_mission_item_message(1, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_WAYPOINT,
+                                              0, 1, 0, 0, 0, 0, 1e30, -47.9, 10.0, 0))  # fmt: skip
+        assert c.recv_match("MISSION_ACK").type == M.MAV_MISSION_INVALID_PARAM5_X
+        with MavClient(0, peer=c.peer) as stranger:  # to the SITL's --out socket, from another port
+            assert stranger.set_mode(M.COPTER_MODE_BRAKE, timeout_s=0.5) is None
+        assert c.recv_match("HEARTBEAT", timeout_s=3).custom_mode == M.COPTER_MODE_STABILIZE
+        assert c.set_mode(M.COPTER_MODE_GUIDED) == ACCEPTED
+    sitl.send_signal(signal.SIGTERM)
+    out, _ = sitl.communicate(timeout=10)
+    assert sitl.returncode == 0 and "bad messages 0" in out, out
+
+
+def test_listen_peers_become_links_with_a_good_message_and_are_bounded() -> None:
+    from sitl.endpoint import Endpoint
+    from sitl.mav.links import MAX_LISTEN_PEERS, LinkSet
+
+    port = free_udp_port()
+    links = LinkSet([], [Endpoint("udpin", "127.0.0.1", port)])
+    enc = M.MAVLink(None, 255, 190)
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(enc)
+    peers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(MAX_LISTEN_PEERS + 2)]
+    try:
+        peers[0].sendto(b"\xfd\x09garbage", ("127.0.0.1", port))
+        time.sleep(0.05)
+        assert list(links.receive()) == [] and links.links == [] and links.rx_errors == 1  # no link for garbage
+        for p in peers:
+            p.sendto(hb, ("127.0.0.1", port))
+            time.sleep(0.005)
+        time.sleep(0.05)
+        got = [link for link, _msgs in links.receive()]
+        assert len(got) == len(peers) and len(links.links) == MAX_LISTEN_PEERS and links.evicted == 2
+        assert {lk.addr[1] for lk in links.links} == {p.getsockname()[1] for p in peers[2:]}  # the newest stay
+        assert len({lk.link_id for lk in links.links}) == MAX_LISTEN_PEERS
+    finally:
+        for p in peers:
+            p.close()
+        links.close()

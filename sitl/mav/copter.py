@@ -11,9 +11,16 @@ frame clock.
 GUIDED SET_POSITION_TARGET_LOCAL_NED follows ArduCopter's ``handle_message_set_position_target_local_ned``:
 ignored outside GUIDED; frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED and BODY_OFFSET_NED; any of the x/y/z
 (vx/vy/vz, afx/afy/afz) ignore bits ignores the whole vector; accepted combinations are position,
-velocity(+acceleration), acceleration, and position+velocity(+acceleration); anything else, a force target,
-an unknown frame or a non-finite value in a used field stops the vehicle (hold position), as ArduCopter does.
-NED <-> world conversions go through ``sitl.frames`` only.
+velocity(+acceleration), acceleration, and position+velocity(+acceleration); anything else, a force target or
+an unknown frame stops the vehicle (hold position), as ArduCopter does. Values are validated too: a non-finite
+used field, a velocity or acceleration above its limit (PLD_TGT_VMAX/AMAX), a position outside the fence box
+(PLD_FENCE_*) or further than PLD_TGT_JUMP from the held target is refused and the vehicle keeps its last valid
+target (ArduCopter refuses a destination outside its fence the same way). Refusals are counted by reason and
+reported by a STATUSTEXT at most once a second (ArduCopter does not acknowledge SET_POSITION_TARGET_LOCAL_NED).
+
+Failsafes on missing targets: GUID_TIMEOUT (ArduCopter's) drops the velocity and acceleration of a target not
+renewed in time, so the vehicle stops and holds; PLD_FS_GUID_TIME (this SITL's) switches a GUIDED flight that
+had targets to LAND once none came for that long. NED <-> world conversions go through ``sitl.frames`` only.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from dataclasses import dataclass
 
 from sitl.frames import euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned
 from sitl.mav import mavlink
-from sitl.mav.params import ParamState
+from sitl.mav.params import FlightConfig, ParamState
 from sitl.plant import IPSI, IVX, IVY, IVZ, IX, IY, IZ
 from sitl.reference import MinJerkLine, min_jerk_duration_s
 from sitl.sim import Vehicle
@@ -50,8 +57,25 @@ LAND_DETECT_S = 1.0
 """... for this long (s; ArduCopter's land detector also waits 1 s)."""
 CRASH_VZ_M_S = 1.5
 """A touchdown faster than this (m/s) is reported as a hard landing."""
+SHAPE_ACCEL_XY_M_S2 = 2.5
+"""Peak horizontal acceleration of a stop (GUID_TIMEOUT, a mode change in flight, a malformed target, LAND's
+entry): ArduCopter's WPNAV_ACCEL default, 250 cm/s/s. ArduCopter shapes these transitions too; a step in the
+horizontal target velocity drives the paper's autopilot into large oscillations (it cannot brake from 1 m/s
+without overshooting by metres and swinging back)."""
+LAND_ACCEL_Z_M_S2 = 2.5
+"""Peak vertical acceleration of LAND's entry (ArduCopter's PILOT_ACCEL_Z default): a step to LAND_SPEED cuts the
+thrust at once, and the paper's autopilot, which divides the lateral demand by the thrust, can then tilt past 90
+degrees if the vehicle is still moving. A stop is a step vertically: the height loop brakes hardest, which keeps
+the height closest to where the target was."""
+SHAPE_MIN_DV_M_S = 0.05
+"""A velocity change smaller than this is applied at once (no ramp)."""
 REJECT_TEXT_PERIOD_US = US_PER_S
 """At most one STATUSTEXT per second about rejected SET_POSITION_TARGET_LOCAL_NED messages."""
+REJECT_REASONS = ("mask/frame", "non-finite", "vel/acc", "fence", "jump")
+"""Why a GUIDED target was refused: an unsupported combination/frame (ArduCopter: stop), a NaN/inf in a used
+field, a velocity/acceleration above PLD_TGT_VMAX/AMAX, a position outside the fence box, a position further
+than PLD_TGT_JUMP from the held target (these four keep the last valid target)."""
+MALFORMED, NON_FINITE, LIMIT, FENCE, JUMP = REJECT_REASONS
 
 LOCAL_FRAMES = frozenset(
     {
@@ -89,6 +113,57 @@ RESULT_FAILED = mavlink.MAV_RESULT_FAILED
 SEV_INFO = mavlink.MAV_SEVERITY_INFO
 SEV_WARNING = mavlink.MAV_SEVERITY_WARNING
 SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+
+
+@dataclass(frozen=True, slots=True)
+class VelocityRamp:
+    """A shaped target: from ``pos_m`` the velocity of each axis goes from ``vel0_m_s`` to ``vel1_m_s`` along a half
+    cosine over that axis's ``durations_s`` (0: at once), then stays at ``vel1_m_s``. World frame, z up."""
+
+    t0_s: float
+    durations_s: tuple[float, float, float]
+    pos_m: tuple[float, float, float]
+    vel0_m_s: tuple[float, float, float]
+    vel1_m_s: tuple[float, float, float]
+    yaw_rad: float
+
+    @staticmethod
+    def start(
+        t0_s: float,
+        pos_m: tuple[float, float, float],
+        vel0_m_s: tuple[float, float, float],
+        vel1_m_s: tuple[float, float, float],
+        yaw_rad: float,
+        accel_z_m_s2: float | None,
+    ) -> VelocityRamp:
+        """Horizontally at peak ``SHAPE_ACCEL_XY_M_S2`` (x and y together: a straight path); vertically at peak
+        ``accel_z_m_s2``, or at once if None. A change below ``SHAPE_MIN_DV_M_S`` is made at once."""
+        dxy = math.hypot(vel1_m_s[0] - vel0_m_s[0], vel1_m_s[1] - vel0_m_s[1])
+        dz = abs(vel1_m_s[2] - vel0_m_s[2])
+        txy = math.pi * dxy / (2.0 * SHAPE_ACCEL_XY_M_S2) if dxy >= SHAPE_MIN_DV_M_S else 0.0
+        tz = math.pi * dz / (2.0 * accel_z_m_s2) if accel_z_m_s2 is not None and dz >= SHAPE_MIN_DV_M_S else 0.0
+        return VelocityRamp(t0_s, (txy, txy, tz), pos_m, vel0_m_s, vel1_m_s, yaw_rad)
+
+    def target(self, t_s: float) -> Target:
+        """The target at vehicle time ``t_s``."""
+        tau = max(0.0, t_s - self.t0_s)
+        pos, vel, acc = [0.0] * 3, [0.0] * 3, [0.0] * 3
+        for i, dur in enumerate(self.durations_s):
+            v1 = self.vel1_m_s[i]
+            d = self.vel0_m_s[i] - v1
+            pos[i] = self.pos_m[i] + v1 * tau
+            vel[i] = v1
+            if dur <= 0.0:
+                continue
+            k = math.pi / dur
+            r = min(tau, dur)
+            pos[i] += d * (0.5 * r + 0.5 * math.sin(k * r) / k)  # the integral of the blend below
+            vel[i] += d * 0.5 * (1.0 + math.cos(k * r))
+            acc[i] = -d * 0.5 * k * math.sin(k * r) if tau < dur else 0.0
+        return Target((pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]), (acc[0], acc[1], acc[2]), self.yaw_rad)
+
+    def done(self, t_s: float) -> bool:
+        return t_s >= self.t0_s + max(self.durations_s)
 
 
 class TargetKind:
@@ -133,6 +208,29 @@ def _finite(v: tuple[float, ...]) -> bool:
     return all(math.isfinite(c) for c in v)
 
 
+def _norm(v: tuple[float, float, float]) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def _dist(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+
+
+def fence_violation(cfg: FlightConfig, pos_world: tuple[float, float, float]) -> str | None:
+    """Which edge of the fence box a world position (x north, y west, z up, from home) is beyond, or None."""
+    if not cfg.fence_enable:
+        return None
+    north, east, down = world_to_ned(*pos_world)
+    for name, v, lo, hi in (
+        ("north", north, cfg.fence_north_min_m, cfg.fence_north_max_m),
+        ("east", east, cfg.fence_east_min_m, cfg.fence_east_max_m),
+        ("altitude", -down, cfg.fence_alt_min_m, cfg.fence_alt_max_m),
+    ):
+        if not lo <= v <= hi:
+            return f"{name} {v:.1f} m outside [{lo:g}, {hi:g}]"
+    return None
+
+
 class Copter:
     """The simulated ArduCopter: wraps a ``Vehicle`` and drives its GUIDED target from MAVLink events."""
 
@@ -154,10 +252,15 @@ class Copter:
         self.takeoff: MinJerkLine | None = None
         self.takeoff_alt_m: float | None = None
         self.landing_ground_t_s: float | None = None
+        self.shaping: VelocityRamp | None = None
+        """A stop or LAND entry in progress: its target is set every tick until it is done."""
         self.landed_since_us: int | None = None
         self.target_kind = TargetKind.NONE
         self.target_t_s = 0.0
-        self.rejected_targets = 0
+        self.setpoint_t_s: float | None = None
+        """Vehicle time of the latest valid GUIDED target of this GUIDED flight (None: none yet)."""
+        self.rejections = dict.fromkeys(REJECT_REASONS, 0)
+        self.failsafe_lands = 0
         self._takeoff_yaw = 0.0
         self._ground_pose = (0.0, 0.0, 0.0, 0.0)
         self._touchdown_t_s: float | None = None
@@ -173,6 +276,10 @@ class Copter:
         if self.mode == LAND:
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    @property
+    def rejected_targets(self) -> int:
+        return sum(self.rejections.values())
 
     @property
     def flight_time_s(self) -> float:
@@ -239,6 +346,7 @@ class Copter:
         if mode == self.mode:
             return RESULT_ACCEPTED
         self.mode = mode
+        self.setpoint_t_s = None
         if self.flying:
             self.takeoff = None
             self.takeoff_alt_m = None
@@ -296,6 +404,7 @@ class Copter:
     def _disarm_now(self, text: str) -> None:
         self.armed = False
         self.flying = False
+        self.shaping = None
         self.takeoff = None
         self.takeoff_alt_m = None
         self.landed_since_us = None
@@ -306,6 +415,11 @@ class Copter:
         if not self.armed or self.flying or self.mode != GUIDED or self.takeoff_alt_m is not None:
             return RESULT_FAILED
         if not math.isfinite(alt_m) or alt_m <= self.vehicle.plant.state[IZ] + LAND_DETECT_Z_M:
+            return RESULT_FAILED
+        cfg = self.params.config
+        if cfg.fence_enable and alt_m > cfg.fence_alt_max_m:
+            self.rejections[FENCE] += 1
+            self.notify(SEV_WARNING, f"Takeoff: {alt_m:g} m above fence {cfg.fence_alt_max_m:g} m")
             return RESULT_FAILED
         self.takeoff_alt_m = alt_m
         return RESULT_ACCEPTED
@@ -321,13 +435,12 @@ class Copter:
             return TargetResult.IGNORED
         m = g.type_mask
         pos_ig, vel_ig, acc_ig = bool(m & POS_IGNORE), bool(m & VEL_IGNORE), bool(m & ACC_IGNORE)
-        ok = g.frame in LOCAL_FRAMES and not (m & FORCE_SET and not acc_ig)
-        ok = ok and (pos_ig or _finite(g.pos)) and (vel_ig or _finite(g.vel)) and (acc_ig or _finite(g.acc))
-        ok = ok and (m & YAW_IGNORE or math.isfinite(g.yaw)) and (m & YAW_RATE_IGNORE or math.isfinite(g.yaw_rate))
-        ok = ok and not (pos_ig and vel_ig and acc_ig)
-        if not ok:
-            self._reject()
-            return TargetResult.REJECTED
+        if g.frame not in LOCAL_FRAMES or (m & FORCE_SET and not acc_ig) or (pos_ig and vel_ig and acc_ig):
+            return self._reject(MALFORMED, hold=True)
+        finite = (pos_ig or _finite(g.pos)) and (vel_ig or _finite(g.vel)) and (acc_ig or _finite(g.acc))
+        finite = finite and (m & YAW_IGNORE or math.isfinite(g.yaw))
+        if not (finite and (m & YAW_RATE_IGNORE or math.isfinite(g.yaw_rate))):
+            return self._reject(NON_FINITE)
         if not self.flying:
             return TargetResult.IGNORED  # on the ground GUIDED keeps the vehicle there
         s = self.vehicle.plant.state
@@ -360,24 +473,67 @@ class Copter:
             vel = (s[IVX], s[IVY], s[IVZ])
         if pos_ig and not vel_ig and acc_ig:
             acc = ZERO3
+        problem = self._invalid(pos if not pos_ig else None, vel, acc, t)
+        if problem is not None:
+            return self._reject(problem)
         self.takeoff = None
         self.takeoff_alt_m = None
         self.vehicle.set_target(Target(pos, vel, acc, yaw, yaw_rate))
+        self.shaping = None
         self.target_kind = kind
         self.target_t_s = t
+        self.setpoint_t_s = t
         return TargetResult.APPLIED
 
-    def _reject(self) -> None:
-        self.rejected_targets += 1
-        if self.flying:
+    def _invalid(
+        self,
+        pos: tuple[float, float, float] | None,
+        vel: tuple[float, float, float],
+        acc: tuple[float, float, float],
+        t: float,
+    ) -> str | None:
+        """Why a target (world frame) is refused by the value checks, or None."""
+        cfg = self.params.config
+        if _norm(vel) > cfg.target_speed_max_m_s or _norm(acc) > cfg.target_accel_max_m_s2:
+            return LIMIT
+        if pos is None:
+            return None  # velocity/acceleration targets start from where the vehicle is: not fenced
+        if fence_violation(cfg, pos) is not None:
+            return FENCE
+        if cfg.target_jump_max_m > 0.0:
+            held = self.vehicle.autopilot.held.at(t)[0]
+            if _dist(pos, held) > cfg.target_jump_max_m:
+                return JUMP
+        return None
+
+    def _reject(self, reason: str, hold: bool = False) -> int:
+        """Count a refused target; ``hold`` stops the vehicle (ArduCopter's answer to a malformed one), else the
+        last valid target stays."""
+        self.rejections[reason] += 1
+        if hold and self.flying:
             self._hold_here()
         if self.now_us - self._last_reject_text_us >= REJECT_TEXT_PERIOD_US:
             self._last_reject_text_us = self.now_us
-            self.notify(SEV_WARNING, f"Guided: bad SET_POSITION_TARGET ({self.rejected_targets} so far)")
+            self.notify(SEV_WARNING, f"Guided: bad SET_POSITION_TARGET {reason} ({self.rejected_targets})")
+        return TargetResult.REJECTED
 
     def _hold_here(self) -> None:
+        """Stop where the vehicle is (braking horizontally from its velocity) and hold."""
         s = self.vehicle.plant.state
-        self.vehicle.set_target(Target((s[IX], s[IY], s[IZ]), yaw_rad=self._held_yaw()))
+        self._shape((s[IX], s[IY], s[IZ]), (s[IVX], s[IVY], s[IVZ]), ZERO3, None)
+
+    def _shape(
+        self,
+        pos_m: tuple[float, float, float],
+        vel0_m_s: tuple[float, float, float],
+        vel1_m_s: tuple[float, float, float],
+        accel_z_m_s2: float | None,
+    ) -> None:
+        """Target ``pos_m`` moving at ``vel0_m_s`` now, at ``vel1_m_s`` after a ``VelocityRamp``."""
+        t = self.vehicle.t_s
+        ramp = VelocityRamp.start(t, pos_m, vel0_m_s, vel1_m_s, self._held_yaw(), accel_z_m_s2)
+        self.shaping = None if ramp.done(t) else ramp
+        self.vehicle.set_target(ramp.target(t))
         self.target_kind = TargetKind.NONE
         self.landing_ground_t_s = None
 
@@ -386,11 +542,10 @@ class Copter:
         return held.target.yaw_rad + held.target.yaw_rate_rad_s * max(0.0, self.vehicle.t_s - held.t_set_s)
 
     def _begin_land(self) -> None:
+        """LAND here: stop horizontally and ramp the descent rate up to LAND_SPEED."""
         s = self.vehicle.plant.state
         v = self.params.config.land_speed_cm_s / 100.0
-        self.vehicle.set_target(Target((s[IX], s[IY], s[IZ]), (0.0, 0.0, -v), yaw_rad=self._held_yaw()))
-        self.target_kind = TargetKind.NONE
-        self.landing_ground_t_s = None
+        self._shape((s[IX], s[IY], s[IZ]), (s[IVX], s[IVY], s[IVZ]), (0.0, 0.0, -v), LAND_ACCEL_Z_M_S2)
 
     # ----------------------------------------------------------------- time
     def _start_flight(self) -> None:
@@ -414,6 +569,8 @@ class Copter:
         self.flight += 1
         self.landed_since_us = None
         self.target_kind = TargetKind.NONE
+        self.setpoint_t_s = None
+        self.shaping = None
 
     def step(self, now_us: int) -> None:
         """One autopilot period starting at boot time ``now_us``: flight logic, then the physics if flying."""
@@ -439,21 +596,43 @@ class Copter:
             veh.set_target(Target(pos, vel, acc, self._takeoff_yaw))
             if t >= tk.t0_s + tk.duration_s:
                 self.takeoff = None
-        elif self.mode == LAND:
-            self._land_logic(t)
-        elif (
-            self.target_kind != TargetKind.NONE
-            and self.target_kind != TargetKind.POS
-            and t - self.target_t_s > self.params.config.guid_timeout_s
-        ):
-            if self.target_kind == TargetKind.POS_VEL:
-                pos, _, _ = veh.autopilot.held.at(t)
-                veh.set_target(Target(pos, yaw_rad=self._held_yaw()))
-                self.target_kind = TargetKind.NONE
+        else:
+            ramp = self.shaping
+            if ramp is not None:
+                veh.set_target(ramp.target(t))
+                if ramp.done(t):
+                    self.shaping = None  # the held target goes on at the ramp's final velocity by itself
+            if self.mode == LAND:
+                self._land_logic(t)
             else:
-                self._hold_here()
+                self._target_timeouts(t)
         veh.tick()
         self._detect_landing()
+
+    def _target_timeouts(self, t: float) -> None:
+        """GUID_TIMEOUT (stop: velocity and acceleration dropped) and PLD_FS_GUID_TIME (LAND)."""
+        cfg = self.params.config
+        if (
+            self.mode == GUIDED
+            and cfg.guided_fs_time_s > 0.0
+            and self.setpoint_t_s is not None
+            and t - self.setpoint_t_s >= cfg.guided_fs_time_s
+        ):
+            self.failsafe_lands += 1
+            self.notify(SEV_CRITICAL, f"Failsafe: no GUIDED target for {cfg.guided_fs_time_s:g} s, LAND")
+            self.set_mode(LAND)
+            return
+        if (
+            self.target_kind != TargetKind.NONE
+            and self.target_kind != TargetKind.POS
+            and t - self.target_t_s > cfg.guid_timeout_s
+        ):
+            # ArduCopter: velocity and acceleration zeroed, position kept; the brake starts from the vehicle's
+            # velocity (what it can stop from: a target accelerating for GUID_TIMEOUT may be far faster)
+            pos, _, _ = self.vehicle.autopilot.held.at(t)
+            s = self.vehicle.plant.state
+            self._shape(pos, (s[IVX], s[IVY], s[IVZ]), ZERO3, None)
+            self.notify(SEV_INFO, f"Guided: no target for {cfg.guid_timeout_s:g} s, stopping")
 
     def _land_logic(self, t: float) -> None:
         held = self.vehicle.autopilot.held
@@ -461,6 +640,7 @@ class Copter:
             p = held.target.pos_m
             self.vehicle.set_target(Target((p[0], p[1], 0.0), yaw_rad=self._held_yaw()))
             self.landing_ground_t_s = t
+            self.shaping = None
 
     def _detect_landing(self) -> None:
         veh = self.vehicle

@@ -24,6 +24,18 @@ INT32 = mavlink.MAV_PARAM_TYPE_INT32
 NOW = "now"
 AT_ARM = "arm"
 _CHANNELS = ("position", "velocity", "attitude", "rates", "accel", "gyro", "thrust")
+FENCE_SPAN_M = 1e5
+"""Bounds of the fence box edges and of the jump limit (m)."""
+FENCE_ALT_SPAN_M = 1e4
+TARGET_LIMIT_MAX = 1000.0
+"""Upper bound of PLD_TGT_VMAX (m/s) and PLD_TGT_AMAX (m/s/s)."""
+FS_TIME_MAX_S = 600.0
+FENCE_PAIRS = (
+    ("PLD_FENCE_NMIN", "PLD_FENCE_NMAX"),
+    ("PLD_FENCE_EMIN", "PLD_FENCE_EMAX"),
+    ("PLD_FENCE_ALTMIN", "PLD_FENCE_ALTMAX"),
+)
+"""(lower, upper) edges of the fence box: a change that puts one past the other is refused."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +51,24 @@ class FlightConfig:
     home_lat_deg: float = -22.0
     home_lon_deg: float = -47.9
     home_alt_m: float = 0.0
+    fence_enable: int = 1
+    """GUIDED position targets (and the take-off altitude) must lie in the box below (0: no box)."""
+    fence_north_min_m: float = -300.0
+    """The box, north / east of home (NED) and altitude above home, m. ArduPilot's defaults are a 300 m radius
+    and -10 .. 100 m of altitude (FENCE_RADIUS, FENCE_ALT_MIN/MAX); the shipped missions stay within 15 m."""
+    fence_north_max_m: float = 300.0
+    fence_east_min_m: float = -300.0
+    fence_east_max_m: float = 300.0
+    fence_alt_min_m: float = -10.0
+    fence_alt_max_m: float = 100.0
+    target_jump_max_m: float = 50.0
+    """A position target further than this from the held target is refused (0: no limit)."""
+    target_speed_max_m_s: float = 20.0
+    """Largest target velocity magnitude accepted."""
+    target_accel_max_m_s2: float = 20.0
+    """Largest target acceleration magnitude accepted."""
+    guided_fs_time_s: float = 0.0
+    """No valid GUIDED target for this long in a GUIDED flight that had one -> LAND (0: off)."""
 
 
 @dataclass(frozen=True)
@@ -159,6 +189,35 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
             _spec("SIM_UAV_MASS", _PL + "body.mass_kg", 0.1, 50.0, "kg", "quadrotor mass (without payload)"),
             _spec("SIM_VEL_NOISE", _SN + "velocity.noise_std", 0.0, 10.0, "m/s", "velocity noise std", AT_ARM),
             _spec("WPNAV_SPEED_UP", "config.wpnav_speed_up_cm_s", 10, 1000, "cm/s", "takeoff climb speed"),
+            _spec(
+                "PLD_FENCE_ENABLE",
+                "config.fence_enable",
+                0,
+                1,
+                "",
+                "GUIDED position targets must be inside the fence box (0: off)",
+                ptype=INT8,
+            ),
+            _spec("PLD_FENCE_NMIN", "config.fence_north_min_m", -FENCE_SPAN_M, FENCE_SPAN_M, "m",
+                  "fence box south edge (north of home)"),
+            _spec("PLD_FENCE_NMAX", "config.fence_north_max_m", -FENCE_SPAN_M, FENCE_SPAN_M, "m",
+                  "fence box north edge (north of home)"),
+            _spec("PLD_FENCE_EMIN", "config.fence_east_min_m", -FENCE_SPAN_M, FENCE_SPAN_M, "m",
+                  "fence box west edge (east of home)"),
+            _spec("PLD_FENCE_EMAX", "config.fence_east_max_m", -FENCE_SPAN_M, FENCE_SPAN_M, "m",
+                  "fence box east edge (east of home)"),
+            _spec("PLD_FENCE_ALTMIN", "config.fence_alt_min_m", -FENCE_ALT_SPAN_M, FENCE_ALT_SPAN_M, "m",
+                  "fence box floor (above home)"),
+            _spec("PLD_FENCE_ALTMAX", "config.fence_alt_max_m", -FENCE_ALT_SPAN_M, FENCE_ALT_SPAN_M, "m",
+                  "fence box ceiling (above home); also caps the take-off altitude"),
+            _spec("PLD_TGT_JUMP", "config.target_jump_max_m", 0.0, FENCE_SPAN_M, "m",
+                  "largest distance of a position target from the held one (0: no limit)"),
+            _spec("PLD_TGT_VMAX", "config.target_speed_max_m_s", 0.1, TARGET_LIMIT_MAX, "m/s",
+                  "largest target velocity accepted"),
+            _spec("PLD_TGT_AMAX", "config.target_accel_max_m_s2", 0.1, TARGET_LIMIT_MAX, "m/s/s",
+                  "largest target acceleration accepted"),
+            _spec("PLD_FS_GUID_TIME", "config.guided_fs_time_s", 0.0, FS_TIME_MAX_S, "s",
+                  "no GUIDED target for this long in a GUIDED flight -> LAND (0: off)"),
         ),
         key=lambda s: s.name,
     )
@@ -210,6 +269,15 @@ def check(spec: ParamSpec, value: float) -> str | None:
         return f"{spec.name}: value must be finite"
     if not spec.lo <= value <= spec.hi:
         return f"{spec.name}: {value:g} out of range [{spec.lo:g}, {spec.hi:g}]"
+    return None
+
+
+def inconsistency(state: ParamState) -> str | None:
+    """Why a parameter set as a whole makes no sense (a fence edge past its opposite one), or None."""
+    for lo, hi in FENCE_PAIRS:
+        a, b = state.value(PARAMS[BY_NAME[lo]]), state.value(PARAMS[BY_NAME[hi]])
+        if a >= b:
+            return f"{lo} must be below {hi}"
     return None
 
 

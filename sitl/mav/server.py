@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,7 +27,8 @@ from sitl.endpoint import Endpoint
 from sitl.mav import SYSTEM_ID, mavlink
 from sitl.mav import params as P
 from sitl.mav.copter import FORCE_MAGIC, Copter, GuidedTarget
-from sitl.mav.links import Link, LinkSet, TLog, out_link
+from sitl.mav.links import Link, LinkSet, Security, TLog, out_link
+from sitl.mav.signing import Signer, Verifier
 from sitl.mav.streams import (
     DATA_STREAMS,
     DEFAULT_INTERVAL_US,
@@ -94,6 +96,16 @@ GLOBAL_FRAMES = frozenset(
 TAKEOFF_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 LOCAL_XY_SCALE = 1e4
 """MISSION_ITEM_INT x/y of local frames are metres * 1e4."""
+MSG_ID_MAX = 0xFFFF
+"""MESSAGE_INTERVAL.message_id is a uint16: larger ids in the interval commands are refused."""
+INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
+"""MESSAGE_INTERVAL.interval_us and MISSION_ITEM_INT.x/y are int32."""
+UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+"""With a signing key, the only messages accepted unsigned: they change nothing in the vehicle. RADIO_STATUS as
+ArduPilot (radios cannot sign); HEARTBEAT so that a ``--listen`` peer without the key can still become a link
+and watch (signing authenticates, it does not hide the telemetry)."""
+SIGNING_TEXT_PERIOD_US = 1_000_000
+"""At most one STATUSTEXT per second (simulation time) about refused packets."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +122,8 @@ class ServerOptions:
     duration_s: float | None = None
     lockstep_timeout_s: float = 1.0
     config: P.FlightConfig = field(default_factory=P.FlightConfig)
+    signing_key: bytes | None = None
+    """32-byte MAVLink 2 signing key: sign everything sent, accept only signed input (``UNSIGNED_ACCEPTED``)."""
 
 
 class TruthLog:
@@ -154,12 +168,20 @@ class SitlServer:
         self.answers = 0
         self.cpu_s = 0.0
         self.bad_messages = 0
+        self.bad_telemetry = 0
+        """Stream messages not sent because the state did not fit their fields."""
         self.fallbacks = 0
         self.locked = False
         self.latest_frame_ms = -1
         self.tlog = TLog(opts.tlog, lambda: SIM_EPOCH_UNIX_US + self.now_us) if opts.tlog else None
+        self.security: Security | None = None
+        if opts.signing_key is not None:
+            signer = Signer(opts.signing_key)
+            self.security = Security(signer, Verifier(signer, UNSIGNED_ACCEPTED))
+        self._signing_reported = 0
+        self._signing_text_us = -SIGNING_TEXT_PERIOD_US
         try:
-            self.links = LinkSet(list(opts.outs), list(opts.listens), self.tlog)
+            self.links = LinkSet(list(opts.outs), list(opts.listens), self.tlog, self.security)
         except OSError:
             if self.tlog is not None:
                 self.tlog.close()
@@ -168,7 +190,7 @@ class SitlServer:
         for link in self.links.links:
             self._init_link(link)
         self.truth = TruthLog(opts.truth_log) if opts.truth_log else None
-        self.truth_link = out_link(opts.truth_out, None) if opts.truth_out else None
+        self.truth_link = out_link(opts.truth_out, None, self.security) if opts.truth_out else None
         self._wall_ref = time.perf_counter()
         self._sim_ref_us = 0
         self._handlers: dict[str, Callable[[Link, Any], None]] = {
@@ -229,10 +251,19 @@ class SitlServer:
 
     def summary(self) -> str:
         """One line of run statistics (printed at exit)."""
-        rx_err = sum(link.rx_errors for link in self.links.links)
-        return (f"stopped at {self.now_us / 1e6:.2f} s; loop cpu {self.cpu_s:.3f} s; {self.copter.flight} flight(s); "
-                f"lockstep answers {self.answers}, fallbacks {self.fallbacks}; bad datagrams {rx_err}, "
-                f"bad messages {self.bad_messages}, rejected targets {self.copter.rejected_targets}")
+        c = self.copter
+        why = ", ".join(f"{k} {n}" for k, n in c.rejections.items() if n)
+        line = (f"stopped at {self.now_us / 1e6:.2f} s; loop cpu {self.cpu_s:.3f} s; {c.flight} flight(s); "
+                f"lockstep answers {self.answers}, fallbacks {self.fallbacks}; bad datagrams {self.links.rx_errors}, "
+                f"bad messages {self.bad_messages}, rejected targets {c.rejected_targets}"
+                + (f" ({why})" if why else "") + f"; failsafe LAND {c.failsafe_lands}")
+        if self.bad_telemetry:
+            line += f"; unsendable telemetry {self.bad_telemetry}"
+        if self.links.evicted:
+            line += f"; peers evicted {self.links.evicted}"
+        if self.security is not None:
+            line += "; " + self.security.verifier.summary()
+        return line
 
     def _loop(self, c: Copter, tick_us: int, frame_us: int, end_us: int | None) -> None:
         opts = self.opts
@@ -274,13 +305,26 @@ class SitlServer:
             if snap is None:
                 snap = self.builder.snapshot(now)
             for mid in ids:
-                msg = built.get(mid)
-                if msg is None:
-                    msg = built[mid] = self.builder.build(mid, snap)
-                link.queue(msg)
+                if mid in built:
+                    msg = built[mid]
+                else:
+                    msg = built[mid] = self._build(mid, snap)
+                if msg is not None:
+                    link.queue(msg)
             link.flush()
         if frame and self.copter.flying and (self.truth is not None or self.truth_link is not None):
             self._record_truth(now)
+
+    def _build(self, mid: int, snap: Snapshot) -> Any:
+        """A stream message, or None (counted) if the state does not fit its fields (e.g. a vehicle that flew
+        off the int32 range of GLOBAL_POSITION_INT, or a NaN): the loop must go on."""
+        try:
+            return self.builder.build(mid, snap)
+        except (struct.error, ValueError, OverflowError) as exc:
+            self.bad_telemetry += 1
+            if self.bad_telemetry == 1:
+                self.log(f"cannot send message {mid}: {type(exc).__name__}: {exc}")
+            return None
 
     def _record_truth(self, now: int) -> None:
         c = self.copter
@@ -357,8 +401,22 @@ class SitlServer:
                     answered = True
             if answered and answer_ms is not None:
                 break
+        if self.security is not None:
+            self._report_signing(self.security.verifier)
         self.links.flush()
         return answered
+
+    def _report_signing(self, v: Verifier) -> None:
+        """A STATUSTEXT about newly refused packets, at most once per ``SIGNING_TEXT_PERIOD_US``."""
+        if (
+            v.rejected == self._signing_reported
+            or v.last_rejected is None
+            or self.now_us - self._signing_text_us < SIGNING_TEXT_PERIOD_US
+        ):
+            return
+        self._signing_text_us = self.now_us
+        self._signing_reported = v.rejected
+        self._notify(mavlink.MAV_SEVERITY_WARNING, f"Signing: {v.rejected} rejected, last {v.last_rejected.value}")
 
     def _wait_answer(self, frame_ms: int) -> None:
         start = time.perf_counter()
@@ -387,9 +445,9 @@ class SitlServer:
         if fn is not None:
             try:
                 fn(link, m)
-            except (ValueError, OverflowError, TypeError, IndexError) as exc:  # e.g. a NaN where an int goes
+            except Exception as exc:  # noqa: BLE001 - e.g. a NaN where an int goes: a message never stops the vehicle
                 self.bad_messages += 1
-                self.log(f"ignored {m.get_type()} from {link.name}: {exc}")
+                self.log(f"ignored {m.get_type()} from {link.name}: {type(exc).__name__}: {exc}")
         if self.opts.lockstep and getattr(m, "time_boot_ms", None) == self.latest_frame_ms >= 0:
             self.answers += 1
             if not self.locked:
@@ -446,11 +504,14 @@ class SitlServer:
             result = self._set_message_interval(link, round(p[0]), p[1])
         elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = round(p[0])
-            iv = link.state.streams.interval_us.get(mid, -1) if mid in STREAMABLE else 0
-            if mid == ID_HEARTBEAT:
-                iv = HEARTBEAT_US
-            after = mavlink.MAVLink_message_interval_message(mid, iv)
-            result = mavlink.MAV_RESULT_ACCEPTED
+            if 0 <= mid <= MSG_ID_MAX:
+                iv = link.state.streams.interval_us.get(mid, -1) if mid in STREAMABLE else 0
+                if mid == ID_HEARTBEAT:
+                    iv = HEARTBEAT_US
+                after = mavlink.MAVLink_message_interval_message(mid, iv)
+                result = mavlink.MAV_RESULT_ACCEPTED
+            else:
+                result = mavlink.MAV_RESULT_FAILED
         elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             mid = round(p[0])
             if mid in REQUESTABLE:
@@ -471,7 +532,7 @@ class SitlServer:
     def _set_message_interval(self, link: Link, mid: int, interval_us: float) -> int:
         if mid == ID_HEARTBEAT:
             return mavlink.MAV_RESULT_ACCEPTED if interval_us in (0.0, HEARTBEAT_US) else mavlink.MAV_RESULT_DENIED
-        if mid not in STREAMABLE or not math.isfinite(interval_us):
+        if mid not in STREAMABLE or not math.isfinite(interval_us) or interval_us > INT32_MAX:
             return mavlink.MAV_RESULT_FAILED
         iv = DEFAULT_INTERVAL_US.get(mid, -1) if interval_us == 0.0 else round(interval_us)
         link.state.streams.set_interval(mid, iv, self.now_us)
@@ -525,6 +586,8 @@ class SitlServer:
         c = self.copter
         if problem is None:
             new = c.params.with_value(spec, value)
+            problem = P.inconsistency(new)
+        if problem is None:
             try:
                 if new.scenario.plant != c.params.scenario.plant:
                     c.vehicle.replace_plant(new.scenario.plant)
@@ -573,7 +636,15 @@ class SitlServer:
         x, y = m.x, m.y
         if m.get_type() == "MISSION_ITEM":
             scale = 1e7 if m.frame in GLOBAL_FRAMES else LOCAL_XY_SCALE
-            x, y = round(x * scale), round(y * scale)
+            fx, fy = x * scale, y * scale
+            bad = next((r for v, r in ((fx, mavlink.MAV_MISSION_INVALID_PARAM5_X),
+                                       (fy, mavlink.MAV_MISSION_INVALID_PARAM6_Y))
+                        if not (math.isfinite(v) and INT32_MIN <= v <= INT32_MAX)), None)  # fmt: skip
+            if bad is not None:  # it could not be stored as a MISSION_ITEM_INT
+                link.state.upload = None
+                self._mission_ack(link, m, bad, mt)
+                return
+            x, y = round(fx), round(fy)
         items.append((m.frame, m.command, m.current, m.autocontinue, m.param1, m.param2, m.param3, m.param4, x, y, m.z))
         if len(items) < count:
             link.queue(
