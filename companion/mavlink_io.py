@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from sitl.endpoint import Endpoint  # noqa: E402
 from sitl.frames import body_frd_to_flu, euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned  # noqa: E402
+from sitl.mav.fastparse import DatagramDecoder  # noqa: E402
 from sitl.mav.signing import ACCEPTED, Signer, Verifier  # noqa: E402
 from sitl.telemetry import Target, Telemetry  # noqa: E402
 
@@ -99,6 +100,9 @@ class MavlinkLink:
         self.enc = mavlink.MAVLink(None, system_id, component_id)
         self.parser = mavlink.MAVLink(None, 0, 0)
         self.parser.robust_parsing = True
+        self.decoder = DatagramDecoder(self.parser)
+        self.spin_s = 0.0
+        """``poll`` first polls the socket this long before it sleeps (lockstep: waking from a sleep is slow)."""
         self.addr_of: dict[tuple[int, int], tuple[str, int]] = {}
         """Where each (system, component) last sent from."""
         self.rx_datagrams = 0
@@ -121,13 +125,28 @@ class MavlinkLink:
 
     def poll(self, timeout_s: float) -> list[Any]:
         """Every message waiting now, waiting up to ``timeout_s`` for the first datagram."""
+        out: list[Any] = []
+        if self.spin_s > 0.0 and timeout_s > 0.0:
+            spin = min(self.spin_s, timeout_s)
+            spin_until = time.perf_counter() + spin
+            while not self._drain(out):
+                if time.perf_counter() >= spin_until:
+                    break
+                os.sched_yield()  # let whatever else wants this core run
+            else:
+                return out
+            timeout_s -= spin
         try:
             r, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
         except InterruptedError:
-            return []
-        out: list[Any] = []
-        if not r:
             return out
+        if r:
+            self._drain(out)
+        return out
+
+    def _drain(self, out: list[Any]) -> bool:
+        """Read the waiting datagrams (at most ``MAX_DATAGRAMS_PER_POLL``) into ``out``; whether there was any."""
+        got = False
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 data, addr = self.sock.recvfrom(RECV_BYTES)
@@ -135,14 +154,15 @@ class MavlinkLink:
                 break
             except OSError:  # e.g. ICMP port unreachable reported on a udpout socket
                 continue
+            got = True
             self._parse(data, addr, time.perf_counter(), out)
-        return out
+        return got
 
     def _parse(self, data: bytes, addr: tuple[str, int], rx_s: float, out: list[Any]) -> None:
         self.rx_datagrams += 1
         p = self.parser
         try:
-            msgs = p.parse_buffer(data) or []
+            msgs = self.decoder.decode(data)
         except Exception:  # noqa: BLE001 - a garbage datagram must never stop the companion
             self.bad_datagrams += 1
             _reset_parser(p)
