@@ -20,14 +20,25 @@ landing   at the mission's land time MAV_CMD_NAV_LAND; wait for the disarm; rest
 Failsafes (``companion.failsafe``): stale position -> hold (latched, law off, LAND at the land time as planned);
 estimator divergence -> attenuation off (warning in the log, STATUSTEXT to the autopilot); the vehicle leaves
 GUIDED -> passive: no command any more, heartbeats and log go on, exit 5 at the disarm; link lost or autopilot
-rebooted -> exit 3 with ``exit_on_link_loss``, else wait for the heartbeat and then hold if the vehicle is still
-flying in GUIDED (never resume the mission, never re-arm a rebooted vehicle).
+rebooted -> exit 3 with ``exit_on_link_loss``, else wait for the heartbeat (at most ``FailsafeParams.link_wait_s``,
+then exit 3) and then hold if the vehicle is still flying in GUIDED (never resume the mission, never re-arm a
+rebooted vehicle).
+
+Restart: a companion started next to a vehicle that is already flying (``companion.failsafe.takeover``) holds
+position in GUIDED and lands at the mission's land time when an interrupted log of the same mission gives the
+mission clock (else it lands now); in LAND after the land time it waits for the disarm; in any other mode it is
+passive. It continues such a log (``JsonlLog``) rather than replacing it.
+
+Trust: the autopilot is the system/component of the first autopilot HEARTBEAT, at the address it came from.
+Messages with its ids from any other address are counted (``spoofed_messages``) and ignored; the address only
+changes while the link is lost (an autopilot restarted on another port).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 import traceback
@@ -39,7 +50,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from companion import mavlink_io as mio
-from companion.failsafe import DivergenceMonitor, FailsafeParams, LinkWatch, position_stale
+from companion.failsafe import DivergenceMonitor, FailsafeParams, LinkWatch, Takeover, position_stale, takeover
 from companion.laws import OffLaw
 from companion.mavlink_io import MavlinkLink, mavlink
 from companion.model import CompanionConfig, load_config
@@ -71,6 +82,8 @@ TAKEOFF_DETECT_S = 2.0
 STATUS_PERIOD_S = 1.0
 DEFAULT_HANDOVER_M = 0.0
 HANDOVER_SEARCH_STEPS = 60
+ADOPT_ALTITUDE_M = 0.5
+"""Without EXTENDED_SYS_STATE, an armed vehicle this high above home counts as flying (take-over)."""
 PARAM_THRUST_MAX = "MOT_THST_MAX_N"
 PARAM_SPEED_UP = "WPNAV_SPEED_UP"
 CM_PER_M = 100.0
@@ -92,7 +105,17 @@ STREAMS = (
 )
 """Requested in this order: SYSTEM_TIME last, so it closes each frame (the lockstep SITL forces that anyway)."""
 STATE_TYPES = frozenset({*mio.TELEMETRY_TYPES, "EXTENDED_SYS_STATE"})
+USED_FIELDS = {
+    "ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+    "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
+    "HIGHRES_IMU": ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro"),
+    "ATTITUDE_TARGET": ("thrust",),
+}
+"""The telemetry fields the pipeline reads: a sample with any of them not finite is dropped (counted)."""
 LOG_DIGITS = 6
+LATENCY_MIN_US = 1.0
+LATENCY_BIN_RATIO = 1.01
+_LOG_BIN = math.log(LATENCY_BIN_RATIO)
 
 
 class Phase(StrEnum):
@@ -195,23 +218,94 @@ def build_plan(opts: DaemonOptions) -> FlightPlan:
     )
 
 
+@dataclass(frozen=True)
+class PreviousRun:
+    """What an interrupted log (no ``end`` record: the companion was killed) says about its flight."""
+
+    records: int
+    source: str | None
+    """The mission file of its last ``start`` record."""
+    mission_t0_ms: int | None
+    """Mission time zero (autopilot boot ms) of its last ``flight`` record after that start."""
+    last_frame_ms: int | None
+    """The latest frame it logged (autopilot boot ms)."""
+
+
+def _scan_log(data: bytes) -> tuple[int, PreviousRun | None]:
+    """The length of the whole-line prefix of a log, and its ``PreviousRun`` if it was interrupted.
+
+    Only the start, flight and end records and the last frame are decoded (a long flight logs ~45 kB/s)."""
+    whole = data.rfind(b"\n") + 1
+    records = 0
+    last_type: str | None = None
+    source: str | None = None
+    t0: int | None = None
+    last_frame = b""
+    for line in data[:whole].splitlines():
+        if line.startswith(b'{"type": "frame"'):
+            records += 1
+            last_type, last_frame = "frame", line
+            continue
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue  # never written by JsonlLog: skip it
+        if not isinstance(rec, dict):
+            continue
+        records += 1
+        last_type = rec.get("type")
+        if last_type == "start":
+            source, t0 = rec.get("source"), None
+        elif last_type == "flight" and isinstance(rec.get("mission_t0_ms"), int):
+            t0 = rec["mission_t0_ms"]
+    if records == 0 or last_type == "end":
+        return whole, None
+    last_ms = None
+    if last_frame:
+        try:
+            ms = json.loads(last_frame).get("ms")
+            last_ms = ms if isinstance(ms, int) else None
+        except ValueError:
+            last_ms = None
+    return whole, PreviousRun(records, source, t0, last_ms)
+
+
 class JsonlLog:
-    """The companion log: one JSON object per line, flushed per record (a kill leaves whole lines)."""
+    """The companion log: one JSON object per line, each written with a single ``write`` of the whole line
+    (unbuffered: a kill at any moment leaves whole lines only).
+
+    A log that ends without an ``end`` record belongs to a companion that was killed: it is continued (after
+    any partial last line is cut off) and ``previous`` describes it; any other existing log is replaced.
+    """
 
     def __init__(self, path: str | None) -> None:
-        self._f: IO[str] | None = None
-        if path:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            self._f = open(path, "w", encoding="utf-8")  # noqa: SIM115 - closed by close()
+        self._fd = -1
+        self.previous: PreviousRun | None = None
+        if not path:
+            return
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        whole, prev = _scan_log(p.read_bytes()) if p.is_file() else (0, None)
+        if prev is None:
+            self._fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            return
+        self.previous = prev
+        self._fd = os.open(p, os.O_WRONLY | os.O_APPEND)
+        os.ftruncate(self._fd, whole)
 
     def write(self, rec: dict[str, Any]) -> None:
-        if self._f is not None:
-            self._f.write(json.dumps(rec) + "\n")
-            self._f.flush()
+        if self._fd < 0:
+            return
+        line = (json.dumps(rec) + "\n").encode()
+        n = os.write(self._fd, line)
+        while n < len(line):  # a regular file short-writes only when the disk is full: keep the line whole
+            line = line[n:]
+            n = os.write(self._fd, line)
 
     def close(self) -> None:
-        if self._f is not None and not self._f.closed:
-            self._f.close()
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
 
 
 def _r(v: float) -> float:
@@ -219,23 +313,38 @@ def _r(v: float) -> float:
 
 
 class LatencyStats:
-    """Frame arrival -> setpoint send, in seconds (perf_counter differences)."""
+    """Frame arrival -> setpoint send, in seconds (perf_counter differences), in constant memory: a histogram
+    with bins ``LATENCY_BIN_RATIO`` wide (quantiles are bin centres, within 0.5 %), the maximum exact."""
 
     def __init__(self) -> None:
-        self.samples: list[float] = []
+        self.bins: dict[int, int] = {}
+        self.n = 0
+        self.max_s = -math.inf
 
     def add(self, dt_s: float) -> None:
-        self.samples.append(dt_s)
+        us = max(dt_s * 1e6, LATENCY_MIN_US)
+        if not math.isfinite(us):
+            return
+        k = math.floor(math.log(us / LATENCY_MIN_US) / _LOG_BIN)
+        self.bins[k] = self.bins.get(k, 0) + 1
+        self.n += 1
+        self.max_s = max(self.max_s, dt_s)
 
     def summary_us(self) -> dict[str, float]:
-        s = sorted(self.samples)
-        if not s:
+        if not self.n:
             return {"n": 0, "median": math.nan, "p99": math.nan, "max": math.nan}
+        keys = sorted(self.bins)
 
         def q(p: float) -> float:
-            return s[min(len(s) - 1, round(p * (len(s) - 1)))] * 1e6
+            rank = min(self.n - 1, round(p * (self.n - 1)))
+            seen = 0
+            for k in keys:
+                seen += self.bins[k]
+                if seen > rank:
+                    return min(LATENCY_MIN_US * math.exp((k + 0.5) * _LOG_BIN), self.max_s * 1e6)
+            return self.max_s * 1e6
 
-        return {"n": len(s), "median": q(0.5), "p99": q(0.99), "max": s[-1] * 1e6}
+        return {"n": self.n, "median": q(0.5), "p99": q(0.99), "max": self.max_s * 1e6}
 
 
 class CompanionDaemon:
@@ -267,6 +376,14 @@ class CompanionDaemon:
         self.exit_code: int | None = None
         self.stop_requested = False
         self.ap: tuple[int, int] | None = None
+        self.ap_addr: tuple[str, int] | None = None
+        """Where the autopilot's first HEARTBEAT came from: its messages from anywhere else are spoofed (the
+        address changes only while the link is lost, to the address of the heartbeat that ends the loss)."""
+        self.foreign_messages = 0
+        self.spoofed_messages = 0
+        self.non_finite_samples = 0
+        self.link_lost_wall: float | None = None
+        self.previous = log.previous
         self.latest: dict[str, Any] = {}
         self._backlog: list[Any] = []
         self.armed = False
@@ -295,6 +412,7 @@ class CompanionDaemon:
         self._status_ref: tuple[float, float] | None = None
         self._stage_names = plan.reference.stage_names
         self.t_m = math.nan
+        self.adopted: Takeover | None = None
 
     # ------------------------------------------------------------------ log and console
     def event(self, text: str, level: str = "info", statustext: int | None = None) -> None:
@@ -360,8 +478,11 @@ class CompanionDaemon:
                 "model": asdict(plan.config.model),
                 "failsafe": asdict(self.fs),
                 "stages": self._stage_names,
+                "continues": asdict(self.previous) if self.previous else None,
             }
         )
+        if self.previous is not None:
+            self.event(f"continuing the log of an interrupted run ({self.previous.records} records)", "warning")
         self.event(f"waiting for an autopilot on {self.opts.endpoint}")
         try:
             while self.exit_code is None:
@@ -391,7 +512,11 @@ class CompanionDaemon:
                     "targets_sent": self.targets_sent,
                     "non_finite_targets": self.non_finite_targets,
                     "bad_datagrams": self.link.bad_datagrams,
+                    "rx_datagrams": self.link.rx_datagrams,
                     "rx_messages": self.link.rx_messages,
+                    "foreign_messages": self.foreign_messages,
+                    "spoofed_messages": self.spoofed_messages,
+                    "non_finite_samples": self.non_finite_samples,
                     "latency_us": lat,
                     "diverged": self.divergence.reason or None,
                     "last_frame_ms": self.last_frame_ms,
@@ -417,22 +542,43 @@ class CompanionDaemon:
         for m in msgs:
             if m.get_type() != "HEARTBEAT":
                 continue
+            ids = (m.get_srcSystem(), m.get_srcComponent())
+            addr = getattr(m, "rx_addr", None)
             if self.ap is None and m.type not in NOT_AUTOPILOTS and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-                self.ap = (m.get_srcSystem(), m.get_srcComponent())
-            if self.ap == (m.get_srcSystem(), m.get_srcComponent()):
-                self.watch.heartbeat(self.clock())
-                if self.link.endpoint.kind == "udpin":
-                    self.link.peer = m.rx_addr
+                self.ap, self.ap_addr = ids, addr
+            if self.ap != ids:
+                continue
+            if addr != self.ap_addr:
+                if self.phase != Phase.LINK_LOST:
+                    continue  # spoofed (counted when dispatched)
+                self.event(f"autopilot heartbeat from {addr} (was {self.ap_addr}): following it", "warning")
+                self.ap_addr = addr
+            self.watch.heartbeat(self.clock())
+            if self.link.endpoint.kind == "udpin":
+                self.link.peer = addr
         return msgs
 
     def _from_autopilot(self, m: Any) -> bool:
-        return self.ap is not None and (m.get_srcSystem(), m.get_srcComponent()) == self.ap
+        return (
+            self.ap is not None
+            and (m.get_srcSystem(), m.get_srcComponent()) == self.ap
+            and getattr(m, "rx_addr", None) == self.ap_addr
+        )
 
     def _dispatch(self, m: Any) -> None:
         if not self._from_autopilot(m):
+            if self.ap is None:
+                return  # nobody to compare with yet
+            if (m.get_srcSystem(), m.get_srcComponent()) == self.ap:
+                self.spoofed_messages += 1
+            else:
+                self.foreign_messages += 1
             return
         t = m.get_type()
         if t in STATE_TYPES:
+            if not all(math.isfinite(getattr(m, f)) for f in USED_FIELDS.get(t, ())):
+                self.non_finite_samples += 1
+                return
             if t == "LOCAL_POSITION_NED":
                 prev = self.latest.get(t)
                 if prev is None or m.time_boot_ms != prev.time_boot_ms:
@@ -467,9 +613,15 @@ class CompanionDaemon:
         """COMMAND_LONG to the autopilot; its MAV_RESULT (None: no COMMAND_ACK)."""
         assert self.ap is not None
         ack = self._request(
-            mio.command_long(*self.ap, cmd, *params), lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd
+            mio.command_long(*self.ap, cmd, *params),
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and self._for_us(m),
         )
         return None if ack is None else int(ack.result)
+
+    def _for_us(self, m: Any) -> bool:
+        """A reply addressed to us (or to nobody in particular): not the ACK of someone else's command."""
+        system, component = getattr(m, "target_system", 0), getattr(m, "target_component", 0)
+        return system in (0, self.opts.system_id) and component in (0, self.opts.component_id)
 
     def read_param(self, name: str) -> float | None:
         assert self.ap is not None
@@ -587,8 +739,7 @@ class CompanionDaemon:
     def _start_flight(self, ms: int) -> None:
         """GUIDED, arm, take off: all on this frame (a lockstep SITL waits for our answer meanwhile)."""
         if self.armed:
-            self._answer(ms)
-            self.finish(EXIT_REFUSED, "vehicle already armed: the companion only starts a mission from the ground")
+            self._take_over(ms)
             return
         plan = self.plan
         want = plan.climb_speed_m_s * CM_PER_M
@@ -613,6 +764,57 @@ class CompanionDaemon:
         self.event(f"GUIDED, armed, take-off to {plan.takeoff_alt_m:g} m at frame {ms} ms "
                    f"({'lockstep' if self.lockstep else 'real time'})")
         self._answer(ms)
+
+    def _previous_clock(self, ms: int) -> int | None:
+        """Mission time zero from an interrupted log of this mission, if this frame is later than its last."""
+        prev = self.previous
+        if prev is None or prev.mission_t0_ms is None or prev.source != self.plan.mission.source:
+            return None
+        if prev.last_frame_ms is None or ms < prev.last_frame_ms or ms < prev.mission_t0_ms:
+            return None  # another autopilot boot
+        return prev.mission_t0_ms
+
+    def _in_air(self) -> bool:
+        st = self.latest.get("EXTENDED_SYS_STATE")
+        if st is not None:
+            return st.landed_state in (*IN_AIR_STATES, mavlink.MAV_LANDED_STATE_LANDING)
+        lp = self.latest.get("LOCAL_POSITION_NED")
+        return lp is not None and -lp.z > ADOPT_ALTITUDE_M
+
+    def _take_over(self, ms: int) -> None:
+        """Started next to an armed vehicle (a restart): hold, land, wait or stay passive (``Takeover``)."""
+        t0 = self._previous_clock(ms)
+        t_m = None if t0 is None else (ms - t0) / mio.MS_PER_S
+        d = takeover(self.armed, self._in_air(), self.mode == GUIDED, self.mode == mavlink.COPTER_MODE_LAND, t_m,
+                     self.plan.land_time_s)
+        self.adopted = d
+        if t_m is not None:
+            self.t_m = t_m
+        clock = "unknown" if t_m is None else f"t = {t_m:.2f} s (mission time zero {t0} ms, from the log)"
+        if d == Takeover.REFUSE:
+            self._answer(ms)
+            self.finish(EXIT_REFUSED, "vehicle already armed on the ground: the companion only starts a mission "
+                                      "from the ground")
+            return
+        self.event(f"vehicle already flying (mode {self.mode}), mission clock {clock}: {d.value}", "warning")
+        if t0 is not None:
+            self.t0_ms = t0
+            self.pipeline.mission_t0_s = t0 / mio.MS_PER_S
+            self.log.write({"type": "flight", "mission_t0_ms": t0, "takeoff_ms": t0, "takeoff_cmd_ms": None,
+                            "first_frame_ms": ms, "thrust_max_n": self.thrust_max_n, "lockstep": self.lockstep,
+                            "wall_s": self.clock(), "adopted": d.value})
+        self.seen_guided = True
+        if d == Takeover.HOLD:
+            self.pipeline.law = make_law("off", self.plan.config, self.plan.reference)
+            self.law_name = "off"
+            self.phase = Phase.HOLD
+            self.hold_pos = None  # the first fresh position
+            self._mission_frame(ms, None)
+        elif d == Takeover.LAND:
+            self._land(ms)
+        else:
+            self.phase = Phase.LANDING if d == Takeover.LANDING else Phase.PASSIVE
+            self._answer(ms)
 
     def _takeoff_frame(self, ms: int, frame_msg: Any) -> None:
         st = self.latest.get("EXTENDED_SYS_STATE")
@@ -643,7 +845,7 @@ class CompanionDaemon:
             return
         self._answer(ms)
 
-    def _mission_frame(self, ms: int, frame_msg: Any) -> None:
+    def _mission_frame(self, ms: int, frame_msg: Any | None) -> None:
         assert self.t0_ms is not None
         plan = self.plan
         tel = mio.telemetry_from(ms, self.latest, self.thrust_max_n)
@@ -681,7 +883,7 @@ class CompanionDaemon:
         elif t_m < plan.handover_s or target is None:
             self._answer(ms)
         else:
-            if self.link.send(mio.position_target(ms, target, *self._target_ids())):
+            if self.link.send(mio.position_target(ms, target, *self._target_ids())) and frame_msg is not None:
                 self.latency.add(self.link.last_send_s - frame_msg.rx_s)
             self.targets_sent += 1
             sent = "target"
@@ -746,14 +948,23 @@ class CompanionDaemon:
 
     # ------------------------------------------------------------------ wall-clock duties
     def _send_heartbeat(self, wall: float) -> None:
+        """One HEARTBEAT; the next is due a period after this one was (not after it went): no drift below 1 Hz."""
         if self.link.send(mio.heartbeat()):
-            self._hb_sent_s = wall
+            late = wall - self._hb_sent_s > 2.0 * HEARTBEAT_PERIOD_S
+            self._hb_sent_s = wall if late else self._hb_sent_s + HEARTBEAT_PERIOD_S
 
     def _on_wall(self, wall: float) -> None:
         if self.link.peer is not None and wall - self._hb_sent_s >= HEARTBEAT_PERIOD_S:
             self._send_heartbeat(wall)
         if self.phase not in (Phase.CONNECT, Phase.LINK_LOST) and self.watch.lost(wall):
             self._link_lost(f"no HEARTBEAT for {self.fs.heartbeat_timeout_s:g} s")
+        elif (
+            self.phase == Phase.LINK_LOST
+            and self.link_lost_wall is not None
+            and wall - self.link_lost_wall > self.fs.link_wait_s
+        ):
+            self.finish(EXIT_LINK_LOST, f"link lost: the autopilot did not come back within {self.fs.link_wait_s:g} s")
+            return
         elif (
             self.phase == Phase.MISSION
             and not self.lockstep
@@ -769,13 +980,16 @@ class CompanionDaemon:
         if self.opts.exit_on_link_loss:
             self.finish(EXIT_LINK_LOST, f"link lost: {why}")
             return
-        self.event(f"link lost: {why}; waiting for the autopilot", "warning")
+        limit = "" if math.isinf(self.fs.link_wait_s) else f" (at most {self.fs.link_wait_s:g} s)"
+        self.event(f"link lost: {why}; waiting for the autopilot{limit}", "warning")
         self.resume_phase = self.phase
         self.phase = Phase.LINK_LOST
+        self.link_lost_wall = self.clock()
         self.watch.reset()
 
     def _reconnected(self) -> None:
         was = self.resume_phase
+        self.link_lost_wall = None
         if not self.armed:
             self.phase = Phase.IDLE
             self.event("autopilot back, disarmed (rebooted?): the companion does not re-arm; idle", "warning")

@@ -6,7 +6,8 @@
   the hanging position of the companion's own model for ``zp_bound_frames`` frames, or the median NIS over the
   last ``nis_window_frames`` frames exceeds ``nis_limit`` -> attenuation off;
 - link: no autopilot HEARTBEAT for ``heartbeat_timeout_s`` of wall time, or SYSTEM_TIME going backwards by more
-  than ``reboot_backstep_ms`` (the autopilot rebooted) -> reconnect.
+  than ``reboot_backstep_ms`` (the autopilot rebooted) -> reconnect (for at most ``link_wait_s``) or exit;
+- take-over (``takeover``): what a companion started next to a vehicle that is already armed does (a restart).
 
 Why a windowed NIS median and not the Kalman filter's own gate: the filter's assumed measurement noise is tiny
 (the ``ideal`` profile), so single-frame NIS values of 10^3..10^4 are normal inside a gust; a median over 2 s
@@ -20,6 +21,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from enum import StrEnum
 
 from companion.estimators import Estimate
 from companion.model import NominalModel
@@ -40,6 +42,9 @@ class FailsafeParams:
     """Payload estimate further than this (m) from the model's hanging position: diverged (a 2 m stretch of a
     15 N/m attachment is a 30 N pull, far beyond anything the vehicle can do to a 0.44 kg payload)."""
     zp_bound_frames: int = 10
+    link_wait_s: float = math.inf
+    """Wall time (s) the companion waits for a lost autopilot to come back before it exits 3 (inf: for ever;
+    ``exit_on_link_loss`` exits at once)."""
 
 
 def position_stale(frame_s: float, pos_t_s: float, stale_s: float) -> bool:
@@ -103,3 +108,36 @@ class LinkWatch:
     def reset(self) -> None:
         self.last_heartbeat_s = None
         self.last_frame_ms = None
+
+
+class Takeover(StrEnum):
+    """What a companion that (re)starts does with the vehicle it finds (``takeover``)."""
+
+    FLY = "fly"
+    """Disarmed: fly the mission from the ground."""
+    REFUSE = "refuse"
+    """Armed on the ground: someone else is about to fly it; exit 4."""
+    HOLD = "hold"
+    """In the air in GUIDED, the mission clock known and before the land time: hold position (law off), LAND at
+    the mission's land time. The mission is never resumed (the vehicle has drifted, the estimator restarts)."""
+    LAND = "land"
+    """In the air in GUIDED without a mission clock, or past the land time: LAND now."""
+    LANDING = "landing"
+    """Already in LAND past the mission's land time (our own landing): wait for the disarm, exit 0."""
+    PASSIVE = "passive"
+    """Any other mode in the air: the pilot has it; no commands, exit 5 at the disarm."""
+
+
+def takeover(armed: bool, in_air: bool, guided: bool, land_mode: bool, t_m: float | None,
+             land_time_s: float) -> Takeover:
+    """The take-over decision; ``t_m`` is the mission time from an interrupted log (None: unknown)."""
+    if not armed:
+        return Takeover.FLY
+    if not in_air:
+        return Takeover.REFUSE
+    past_land = t_m is not None and t_m >= land_time_s
+    if guided:
+        return Takeover.HOLD if t_m is not None and not past_land else Takeover.LAND
+    if land_mode and past_land:
+        return Takeover.LANDING
+    return Takeover.PASSIVE
