@@ -94,6 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--component-id", type=int, default=191, help="our MAVLink component id (onboard computer)")
     ap.add_argument("--stale-s", type=_positive, default=fs.stale_s, help="position age that counts as stale")
     ap.add_argument("--heartbeat-timeout-s", type=_positive, default=fs.heartbeat_timeout_s, help="link loss after")
+    ap.add_argument("--link-wait-s", type=_positive, default=fs.link_wait_s,
+                    help="without --exit-on-link-loss: wait at most this long for a lost autopilot, then exit 3 "
+                         "(default: for ever)")
+    ap.add_argument("--guid-timeout-s", type=float, default=fs.guid_timeout_s,
+                    help="GUID_TIMEOUT to set on the autopilot for the flight (0: leave it)")
+    ap.add_argument("--autopilot-land-s", type=float, default=fs.autopilot_land_s,
+                    help="PLD_FS_GUID_TIME to set: the SITL lands after this long without targets (0: leave it)")
     ap.add_argument("--nis-limit", type=_positive, default=fs.nis_limit, help="windowed median NIS divergence bound")
     ap.add_argument("--zp-bound-m", type=_positive, default=fs.zp_bound_m, help="payload-estimate divergence bound")
     return ap
@@ -106,6 +113,9 @@ def options_from_args(a: argparse.Namespace) -> DaemonOptions:
         FailsafeParams(),
         stale_s=a.stale_s,
         heartbeat_timeout_s=a.heartbeat_timeout_s,
+        link_wait_s=a.link_wait_s,
+        guid_timeout_s=a.guid_timeout_s,
+        autopilot_land_s=a.autopilot_land_s,
         nis_limit=a.nis_limit,
         zp_bound_m=a.zp_bound_m,
     )

@@ -86,6 +86,11 @@ ADOPT_ALTITUDE_M = 0.5
 """Without EXTENDED_SYS_STATE, an armed vehicle this high above home counts as flying (take-over)."""
 PARAM_THRUST_MAX = "MOT_THST_MAX_N"
 PARAM_SPEED_UP = "WPNAV_SPEED_UP"
+PARAM_GUID_TIMEOUT = "GUID_TIMEOUT"
+PARAM_FS_LAND = "PLD_FS_GUID_TIME"
+PARAM_TOL = 1e-6
+LOCKSTEP_SPIN_S = 0.001
+"""In lockstep the link polls this long before sleeping: the next frame comes within a few hundred µs."""
 CM_PER_M = 100.0
 SPEED_TOL_CM_S = 1e-3
 LOCKSTEP_ON_TEXT = "Lockstep: engaged"
@@ -393,6 +398,8 @@ class CompanionDaemon:
         self.thrust_max_n = plan.config.model.thrust_max_n
         self.speed_up_orig: float | None = None
         self.speed_up_set = False
+        self.param_orig: dict[str, float] = {}
+        """Autopilot parameters set for the flight, with the values to restore after it."""
         self.sync_since_s: float | None = None
         self.takeoff_cmd_ms: int | None = None
         self.prev_frame_ms: int | None = None
@@ -673,8 +680,10 @@ class CompanionDaemon:
         self.log.write({"type": "autopilot", "ms": self.last_frame_ms, "severity": int(m.severity), "text": text})
         if text == LOCKSTEP_ON_TEXT:
             self.lockstep = True
+            self.link.spin_s = LOCKSTEP_SPIN_S
         elif text == LOCKSTEP_OFF_TEXT:
             self.lockstep = False
+            self.link.spin_s = 0.0
             if self.phase in FLYING_PHASES:
                 self.event("autopilot left lockstep (answers too slow): flying in real time", "warning")
 
@@ -693,6 +702,8 @@ class CompanionDaemon:
             )
         if self.plan.handover_s > 0.0:
             self.speed_up_orig = self.read_param(PARAM_SPEED_UP)
+        self._flight_param(PARAM_GUID_TIMEOUT, self.fs.guid_timeout_s, "s: a dead companion's last target stops soon")
+        self._flight_param(PARAM_FS_LAND, self.fs.autopilot_land_s, "s without targets: the autopilot lands")
         for mid in STREAMS:
             r = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, mio.message_interval_us(self.plan.rate_hz))
             if r != mavlink.MAV_RESULT_ACCEPTED:
@@ -941,10 +952,31 @@ class CompanionDaemon:
         self.event(f"mission land time {self.plan.land_time_s:g} s: LAND ({r})")
         self._answer(ms)
 
+    def _flight_param(self, name: str, value: float, why: str) -> None:
+        """Set an autopilot parameter for the flight (``value`` 0: leave it), remembering what to restore."""
+        if value <= 0.0:
+            return
+        orig = self.read_param(name)
+        if orig is None:
+            self.event(f"autopilot has no {name}: left as it is")
+            return
+        if abs(orig - value) <= PARAM_TOL:
+            return
+        got = self.set_param(name, value)
+        if got is None or abs(got - value) > PARAM_TOL:
+            self.event(f"{name} {orig:g} -> {value:g} refused (now {got})", "warning")
+            return
+        self.param_orig.setdefault(name, orig)
+        self.event(f"{name} {orig:g} -> {value:g} {why}")
+
     def _restore_speed_param(self) -> None:
+        """Put back every autopilot parameter set for the flight."""
         if self.speed_up_set and self.speed_up_orig is not None:
             self.set_param(PARAM_SPEED_UP, self.speed_up_orig)
             self.speed_up_set = False
+        for name, v in self.param_orig.items():
+            self.set_param(name, v)
+        self.param_orig.clear()
 
     # ------------------------------------------------------------------ wall-clock duties
     def _send_heartbeat(self, wall: float) -> None:

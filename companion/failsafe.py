@@ -45,6 +45,13 @@ class FailsafeParams:
     link_wait_s: float = math.inf
     """Wall time (s) the companion waits for a lost autopilot to come back before it exits 3 (inf: for ever;
     ``exit_on_link_loss`` exits at once)."""
+    guid_timeout_s: float = 0.2
+    """GUID_TIMEOUT set on the autopilot for the flight (0: leave it). ArduCopter's 3 s default lets a dead
+    companion's last target (its velocity and acceleration feed-forward) carry the vehicle for 3 s; at 50-100 Hz
+    setpoints 0.2 s is 10-20 lost frames."""
+    autopilot_land_s: float = 5.0
+    """PLD_FS_GUID_TIME set on the autopilot: LAND after this long in GUIDED without a target (0: leave it).
+    The SITL's own parameter; an autopilot without it is told nothing."""
 
 
 def position_stale(frame_s: float, pos_t_s: float, stale_s: float) -> bool:

@@ -273,3 +273,45 @@ def test_companion_killed_and_restarted_holds_then_lands_at_the_mission_time(pro
     h0 = (holds[0]["ms"] - t0) / 1000.0 + 0.05
     during = (truth["t_s"] > h0) & (truth["t_s"] < land_s - 0.05)
     assert np.ptp(truth["tgt_z"][during]) < 1e-6 and abs(truth["tgt_z"][during][0] - 3.0) < 0.3  # held at 3 m
+
+
+@pytest.mark.parametrize("mission, t_kill_s", [("short", CLIMB_S + 2.0), ("five_stage", 36.0)])
+def test_companion_killed_the_autopilot_holds_then_lands_by_itself(procs: Procs, mission: str, t_kill_s: float) -> None:
+    """No companion restart: the SITL's GUID_TIMEOUT (set by the companion to 0.2 s) stops the vehicle where it
+    is, and PLD_FS_GUID_TIME (set to ``land_after_s``) lands it; the height stays within 0.5 m until LAND. The
+    five-stage mission is killed in its gust window (case 1: 30-45 s), mid-correction."""
+    land_after_s = 3.0
+    if mission == "short":
+        procs.mission.write_text(MISSION.format(hold=60.0))
+    else:
+        procs.mission = ROOT / "mission" / "five_stage.waypoints"
+    port = free_udp_port()
+    comp = procs.companion(port, "--autopilot-land-s", repr(land_after_s))
+    sitl = procs._start("sitl", [sys.executable, "-m", "sitl", "--speedup", "4", "--out", f"udpout:127.0.0.1:{port}",
+                                 "--truth-log", str(procs.tmp / "truth.csv")])
+    _wait(procs, _in_flight(t_kill_s))
+    comp.kill()
+    comp.wait()
+    recs = _records(procs.log)
+    assert any("GUID_TIMEOUT" in e and "-> 0.2" in e for e in _events(recs))
+    t0 = next(r for r in recs if r["type"] == "flight")["mission_t0_ms"]
+    last_ms = max(r["ms"] for r in recs if r["type"] == "frame" and r["sent"] == "target")
+    t_last = (last_ms - t0) / 1000.0
+    deadline = time.monotonic() + FLIGHT_TIMEOUT_S
+    truth = _truth(procs.tmp / "truth.csv")
+    while time.monotonic() < deadline and not (len(truth["t_s"]) and truth["armed"][-1] == 0 or
+                                               len(truth["t_s"]) and (truth["mode"] == 9).any() and
+                                               truth["z"][-1] < 0.05):
+        time.sleep(0.2)
+        truth = _truth(procs.tmp / "truth.csv")
+    assert sitl.poll() is None
+    land = truth["mode"] == 9
+    assert land.any(), "the autopilot never landed"
+    t_land = truth["t_s"][land][0]
+    assert t_land - t_last == pytest.approx(land_after_s, abs=0.3)
+    before = (truth["t_s"] >= t_last) & (truth["t_s"] < t_land)
+    z_kill = np.interp(t_last, truth["t_s"], truth["z"])
+    dz_max = float(np.max(np.abs(truth["z"][before] - z_kill)))
+    print(f"held within {dz_max:.3f} m of {z_kill:.2f} m; LAND {t_land - t_last:.2f} s after the last target")
+    assert dz_max < 0.5
+    assert truth["z"][-1] < 0.1
