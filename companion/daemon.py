@@ -770,7 +770,10 @@ class CompanionDaemon:
                 self._answer(ms)
                 self.finish(EXIT_REFUSED, f"autopilot refused {name} (result {r}); see its STATUSTEXTs in the log")
                 return
-        self.takeoff_cmd_ms = ms
+        # the take-off deadline runs from the frame the take-off was accepted on: frames queued while lost
+        # commands were retried are older than that
+        queued = [int(m.time_boot_ms) for m in self._backlog if m.get_type() == "SYSTEM_TIME"]
+        self.takeoff_cmd_ms = max([ms, *queued])
         self.phase = Phase.TAKEOFF
         self.event(f"GUIDED, armed, take-off to {plan.takeoff_alt_m:g} m at frame {ms} ms "
                    f"({'lockstep' if self.lockstep else 'real time'})")

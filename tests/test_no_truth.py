@@ -28,6 +28,8 @@ ALLOWED_SITL = {
     "sitl.autopilot",
     "sitl.tomlconfig",
     "sitl.endpoint",
+    "sitl.mav.fastparse",  # MAVLink wire tools: decoding and signing, no physics, no truth
+    "sitl.mav.signing",
 }
 
 
