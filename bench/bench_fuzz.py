@@ -46,12 +46,15 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from companion.daemon import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP  # noqa: E402
 from mission.fly import read_truth, stage_visits  # noqa: E402
 from mission.waypoints import load_mission  # noqa: E402
 from sitl.mav.fuzz import FuzzConfig, FuzzStream, Receiver, counts_line, mavlink  # noqa: E402
 from sitl.mav.streams import SIM_EPOCH_UNIX_US  # noqa: E402
 
 LOOPBACK = "127.0.0.1"
+COMPANION_FLIGHT_PARAMS = frozenset({PARAM_GUID_TIMEOUT, PARAM_FS_LAND, PARAM_SPEED_UP})
+"""Set by the companion for the flight and restored after it: their change is not the fuzz's."""
 SCENARIO = "case1"
 MISSION = "five_stage.waypoints"
 LAW = "improved"
@@ -357,8 +360,9 @@ def main() -> int:
     ref = load_mission(MISSION).to_trajectory()
     pos = np.column_stack([truth["x"], truth["y"], truth["z"]])
     visits = stage_visits(truth["t_s"] + shift, pos, ref)
+    # the companion sets these for the flight and restores them after landing: their change is its own
     changed = {k: (params0.get(k), params1.get(k)) for k in set(params0) | set(params1)
-               if params0.get(k) != params1.get(k)}
+               if params0.get(k) != params1.get(k) and k not in COMPANION_FLIGHT_PARAMS}
     hb_states = {(m, a) for t, m, a in gcs.heartbeats if t_fuzz0 <= t <= t_fuzz1}
 
     checks += [

@@ -766,6 +766,10 @@ class CompanionDaemon:
         )
         for name, cmd, params in steps:
             r = self.command(cmd, *params)
+            if r != mavlink.MAV_RESULT_ACCEPTED and cmd == mavlink.MAV_CMD_NAV_TAKEOFF and self._taking_off():
+                # our first take-off was accepted but its ACK lost: the resent one is refused as "already flying"
+                self.event(f"take-off answered {r}, but the vehicle is taking off: its first ACK was lost", "warning")
+                r = mavlink.MAV_RESULT_ACCEPTED
             if r != mavlink.MAV_RESULT_ACCEPTED:
                 self._answer(ms)
                 self.finish(EXIT_REFUSED, f"autopilot refused {name} (result {r}); see its STATUSTEXTs in the log")
@@ -787,6 +791,12 @@ class CompanionDaemon:
         if prev.last_frame_ms is None or ms < prev.last_frame_ms or ms < prev.mission_t0_ms:
             return None  # another autopilot boot
         return prev.mission_t0_ms
+
+    def _taking_off(self) -> bool:
+        """Whether the latest EXTENDED_SYS_STATE (handled or still queued) says the vehicle is taking off or up."""
+        states = [m for m in self._backlog if m.get_type() == "EXTENDED_SYS_STATE" and self._from_autopilot(m)]
+        st = states[-1] if states else self.latest.get("EXTENDED_SYS_STATE")
+        return st is not None and st.landed_state in IN_AIR_STATES
 
     def _in_air(self) -> bool:
         st = self.latest.get("EXTENDED_SYS_STATE")

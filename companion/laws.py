@@ -135,6 +135,20 @@ class ImprovedLaw:
         self.t_s = -math.inf
         self.d_est_m = 0.0
         self.last_correction_m = 0.0
+        self.envelope_n = 0.0
+        self.last_gate = 1.0
+
+    def _gate(self, f_n: float, dt: float) -> float:
+        """1 without a gate (``gate_force_n`` 0); else e^2 / (e^2 + g^2) of the peak envelope e of the washed-out
+        gust force (instant attack, ``gate_release_s`` release): near 0 in calm air, where the estimate is noise
+        that the correction would only pass on to the payload, near 1 in a gust."""
+        g = self.p.gate_force_n
+        if g <= 0.0:
+            return 1.0
+        decay = math.exp(-dt / self.p.gate_release_s) if dt > 0.0 else 1.0
+        self.envelope_n = max(abs(f_n), self.envelope_n * decay)
+        e2 = self.envelope_n * self.envelope_n
+        return e2 / (e2 + g * g)
 
     def _ref_derivatives(self, t_s: float, acc_z: float) -> tuple[float, float]:
         """Jerk (m/s^3) and snap (m/s^4) of the reference height by central differences of its acceleration."""
@@ -166,12 +180,14 @@ class ImprovedLaw:
         kd_u, kd_p = m.drag_k
         # forces other than thrust, spring and weight: the estimated gust and the still-air drag
         f_uav = f - kd_u * est.vz_m_s * abs(est.vz_m_s)
-        f_pay = beta * f - kd_p * vzd * abs(vzd)
-        df_pay = beta * df - 2.0 * kd_p * abs(vzd) * azd
-        # flatness: the UAV height that holds the payload on z_d - l_b - delta against the forces on it
-        dz = (mp * azd - f_pay) / k
-        dvz = (mp * jerk - df_pay) / k
-        daz = (mp * snap - beta * ddf) / k
+        # flatness: the UAV height that holds the payload on z_d - l_b - delta against the forces on it; the
+        # reference's own part (its acceleration and the payload's drag) and the estimated gust's part
+        dz_ref = (mp * azd + kd_p * vzd * abs(vzd)) / k
+        dvz_ref = (mp * jerk + 2.0 * kd_p * abs(vzd) * azd) / k
+        daz_ref = mp * snap / k
+        dz = -beta * f / k
+        dvz = -beta * df / k
+        daz = -beta * ddf / k
         # active damping of the estimated deviation, through the UAV's height
         # (the estimated payload acceleration uses the whole force estimate, static part included)
         xi_d = est.vzp_m_s - vzd
@@ -182,9 +198,13 @@ class ImprovedLaw:
         dvz -= gain * xi_dd
         daz -= gain * xi_ddd
         # force feed-forward: the thrust carries the spring force and cancels the other forces on the UAV
-        a_uav = azd + daz
+        a_uav = azd + daz_ref + daz
         comp = (est.spring_force_n - f_uav - mp * (g + a_uav)) / m.total_mass_kg
         daz += comp - self.comp_washout(comp, dt)
+        # noise gate: the estimate-driven part acts in proportion to the gust activity the estimate shows
+        gate = self._gate(f, dt)
+        self.last_gate = gate
+        dz, dvz, daz = dz_ref + gate * dz, dvz_ref + gate * dvz, daz_ref + gate * daz
         # the companion's own stiff height loop on the UAV's deviation from the target it commands, at the
         # frame rate, through the acceleration (the autopilot's loop with Table 2 gains is slow)
         w = self.p.track_omega_rad_s

@@ -106,6 +106,11 @@ class LawParams:
     washout_s: float = 5.0
     """Time constant of the washout that keeps the static part of the force estimates out of the law."""
     force_filter_omega_rad_s: float = 15.0
+    gate_force_n: float = 0.0
+    """Noise gate of the improved law's estimate-driven terms: gust-force envelope (N) at which they act at half
+    strength (0: no gate). For noisy telemetry, where the calm-air estimate is noise the law would pass on."""
+    gate_release_s: float = 2.0
+    """Release time constant of the gate's envelope (s)."""
     """Bandwidth of the filter that gives the gust-force estimate its derivatives."""
     ref_diff_step_s: float = 0.02
     """Step of the central differences that give the reference's jerk and snap."""

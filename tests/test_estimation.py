@@ -185,3 +185,21 @@ def test_non_finite_samples_are_skipped_not_ingested(kind: str) -> None:
         else:
             assert est is None
     assert est.zp_m == pytest.approx(-m.rest_length_m - m.sag_m, abs=1e-3)
+
+
+def test_noise_gate_closes_in_calm_air_and_opens_in_a_gust() -> None:
+    """The improved law's gate: ~0 for a calm-air force estimate of 0.1 N, ~1 within a frame of a 5 N gust, and it
+    closes again over its release time; without a gate it is always 1."""
+    from companion.laws import ImprovedLaw
+
+    cfg = load_config("case1", sensors="realistic")
+    p = cfg.law
+    law = ImprovedLaw(cfg.model, p, load_mission("five_stage.waypoints").to_trajectory())
+    dt = 0.02
+    calm = [law._gate(0.1 * (-1) ** k, dt) for k in range(100)]
+    assert max(calm) < 0.01
+    assert law._gate(5.0, dt) > 0.9
+    after = [law._gate(0.0, dt) for _ in range(round(5 * p.gate_release_s / dt))]
+    assert after[0] > 0.9 and after[-1] < 0.01
+    ungated = ImprovedLaw(cfg.model, load_config("case1", sensors="ideal").law, law.reference)
+    assert ungated._gate(0.0, dt) == 1.0
