@@ -28,7 +28,6 @@ import math
 import os
 import re
 import select
-import signal
 import socket
 import struct
 import subprocess
@@ -47,7 +46,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from companion.daemon import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP  # noqa: E402
-from mission.fly import read_truth, stage_visits  # noqa: E402
+from mission.fly import read_truth, stage_visits, stop_process  # noqa: E402
 from mission.waypoints import load_mission  # noqa: E402
 from sitl.mav.fuzz import FuzzConfig, FuzzStream, Receiver, counts_line, mavlink  # noqa: E402
 from sitl.mav.streams import SIM_EPOCH_UNIX_US  # noqa: E402
@@ -67,6 +66,8 @@ SITL_LISTEN_PEERS = 3
 FINISH_MARGIN_S = 12.0
 """The fuzz is paced to end this long (mission time) before the land time."""
 STARTUP_TIMEOUT_S = 30.0
+SITL_STOP_S = 15.0
+"""Wall time the SITL gets to close its logs after SIGTERM."""
 FLIGHT_TIMEOUT_S = 300.0
 PARAM_READ_S = 1.5
 POLL_S = 0.004
@@ -318,13 +319,7 @@ def main() -> int:
         sitl_alive = sitl.poll() is None
         params1 = gcs.read_params() if sitl_alive else {}
     finally:
-        if sitl.poll() is None:
-            sitl.send_signal(signal.SIGTERM)
-            try:
-                sitl.wait(15)
-            except subprocess.TimeoutExpired:
-                sitl.kill()
-                sitl.wait()
+        stop_process(sitl, SITL_STOP_S)
         if comp.poll() is None:
             comp.kill()
             comp.wait()

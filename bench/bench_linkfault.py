@@ -28,7 +28,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mission.fly import GROUND_HANDOVER_M, POLL_S, Flight, FlyError, FlySpec, _stop  # noqa: E402
+from mission.fly import GROUND_HANDOVER_M, POLL_S, Flight, FlyError, FlySpec, stop_process  # noqa: E402
 from sitl.linkfault import FaultParams, LinkFault  # noqa: E402
 
 SCENARIO = "case1"
@@ -117,7 +117,7 @@ def fly_jobs(jobs: list[Job], parallel: int, attempts: int) -> None:
     finally:
         for _, fl in active:
             for p in fl.processes():
-                _stop(p)
+                stop_process(p)
 
 
 def _loss(loss: float | None) -> str:

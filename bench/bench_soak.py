@@ -22,7 +22,6 @@ import math
 import os
 import select
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -39,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from mission.fly import stop_process  # noqa: E402
 from mission.waypoints import load_mission  # noqa: E402
 from sitl.mav import mavlink  # noqa: E402
 
@@ -49,6 +49,8 @@ RATE_HZ = 100.0
 WARMUP_S = 120.0
 """RSS slope is fitted after this much wall time (imports, caches and the first flight's allocations)."""
 STARTUP_TIMEOUT_S = 60.0
+SITL_STOP_S = 15.0
+"""Wall time the SITL gets to close its logs after SIGTERM."""
 END_MARGIN_S = 120.0
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 PAGE_KB = os.sysconf("SC_PAGE_SIZE") / 1024
@@ -266,13 +268,7 @@ def main() -> int:
         comp.kill()
         comp_rc = comp.wait()
     finally:
-        if sitl.poll() is None:
-            sitl.send_signal(signal.SIGTERM)
-            try:
-                sitl.wait(15)
-            except subprocess.TimeoutExpired:
-                sitl.kill()
-                sitl.wait()
+        stop_process(sitl, SITL_STOP_S)
         if comp.poll() is None:
             comp.kill()
             comp.wait()

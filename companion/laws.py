@@ -136,7 +136,6 @@ class ImprovedLaw:
         self.d_est_m = 0.0
         self.last_correction_m = 0.0
         self.envelope_n = 0.0
-        self.last_gate = 1.0
 
     def _gate(self, f_n: float, dt: float) -> float:
         """1 without a gate (``gate_force_n`` 0); else e^2 / (e^2 + g^2) of the peak envelope e of the washed-out
@@ -203,7 +202,6 @@ class ImprovedLaw:
         daz += comp - self.comp_washout(comp, dt)
         # noise gate: the estimate-driven part acts in proportion to the gust activity the estimate shows
         gate = self._gate(f, dt)
-        self.last_gate = gate
         dz, dvz, daz = dz_ref + gate * dz, dvz_ref + gate * dvz, daz_ref + gate * daz
         # the companion's own stiff height loop on the UAV's deviation from the target it commands, at the
         # frame rate, through the acceleration (the autopilot's loop with Table 2 gains is slow)

@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from sitl.endpoint import Endpoint  # noqa: E402
 from sitl.frames import body_frd_to_flu, euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned  # noqa: E402
-from sitl.mav.fastparse import DatagramDecoder  # noqa: E402
+from sitl.mav.fastparse import DatagramDecoder, new_parser, reset_parser  # noqa: E402
 from sitl.mav.signing import ACCEPTED, Signer, Verifier  # noqa: E402
 from sitl.telemetry import Target, Telemetry  # noqa: E402
 
@@ -38,7 +38,6 @@ MS_PER_S = 1000.0
 US_PER_S = 1e6
 STATUSTEXT_LEN = 50
 LOCKSTEP_NAME = b"LOCKSTEP"
-_HEADER_LEN = mavlink.HEADER_LEN_V1 + 2
 UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 """With a signing key, the only message accepted unsigned (a radio cannot sign; it commands nothing)."""
 SIGNING_LINK_ID = 0
@@ -65,12 +64,6 @@ MASK_POS_YAW = _VEL_IGNORE | _ACC_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_
 
 
 
-def _reset_parser(p: Any) -> None:
-    """Forget a partial packet: a UDP datagram never continues in the next one."""
-    p.buf = bytearray()
-    p.buf_index = 0
-    p.expected_length = _HEADER_LEN
-    p.have_prefix_error = False
 
 
 class MavlinkLink:
@@ -98,8 +91,7 @@ class MavlinkLink:
         self.sock.setblocking(False)
         self.peer: tuple[str, int] | None = (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
         self.enc = mavlink.MAVLink(None, system_id, component_id)
-        self.parser = mavlink.MAVLink(None, 0, 0)
-        self.parser.robust_parsing = True
+        self.parser = new_parser()
         self.decoder = DatagramDecoder(self.parser)
         self.spin_s = 0.0
         """``poll`` first polls the socket this long before it sleeps (lockstep: waking from a sleep is slow)."""
@@ -165,11 +157,11 @@ class MavlinkLink:
             msgs = self.decoder.decode(data)
         except Exception:  # noqa: BLE001 - a garbage datagram must never stop the companion
             self.bad_datagrams += 1
-            _reset_parser(p)
+            reset_parser(p)
             return
         bad = p.buf_len() > 0
         if bad:
-            _reset_parser(p)
+            reset_parser(p)
         for m in msgs:
             if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                 bad = True

@@ -163,19 +163,20 @@ def companion_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
     return cmd + list(spec.companion_args)
 
 
-def _env() -> dict[str, str]:
+def child_env() -> dict[str, str]:
+    """The environment for a SITL, companion or relay process: MAVLink 2, unbuffered output, one BLAS thread."""
     env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     env.setdefault("OMP_NUM_THREADS", "1")
     return env
 
 
-def _stop(p: subprocess.Popen) -> int:
-    """SIGTERM, then SIGKILL if it does not go; the exit status."""
+def stop_process(p: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> int:
+    """SIGTERM, then SIGKILL if it has not gone within ``timeout_s``; the exit status."""
     if p.poll() is None:
         p.send_signal(signal.SIGTERM)
         try:
-            p.wait(STOP_TIMEOUT_S)
+            p.wait(timeout_s)
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
@@ -216,7 +217,7 @@ class Flight:
         d = self.spec.run_dir
         d.mkdir(parents=True, exist_ok=True)
         port = free_udp_port()
-        env = _env()
+        env = child_env()
         c_out = open(d / COMPANION_OUT, "w")  # noqa: SIM115 - closed in finish()
         s_out = open(d / SITL_OUT, "w")  # noqa: SIM115
         self._files = [c_out, s_out]
@@ -239,14 +240,14 @@ class Flight:
         if self.comp.poll() is not None:
             return True
         if time.perf_counter() - self.wall0 > self.timeout_s:
-            _stop(self.comp)
+            stop_process(self.comp)
             return True
         if self.sitl.poll() is not None or (self.relay is not None and self.relay.poll() is not None):
             # the SITL (or the relay) died: the companion exits on link loss within seconds
             try:
                 self.comp.wait(STOP_TIMEOUT_S)
             except subprocess.TimeoutExpired:
-                _stop(self.comp)
+                stop_process(self.comp)
             return True
         return False
 
@@ -268,8 +269,8 @@ class Flight:
         assert self.comp is not None and self.sitl is not None
         self.wall_s = time.perf_counter() - self.wall0
         comp_rc = self.comp.wait()
-        sitl_rc = _stop(self.sitl)
-        relay_rc = _stop(self.relay) if self.relay is not None else None
+        sitl_rc = stop_process(self.sitl)
+        relay_rc = stop_process(self.relay) if self.relay is not None else None
         for f in self._files:
             f.close()
         d = self.spec.run_dir
@@ -523,7 +524,7 @@ def fly_many(
     finally:
         for _, fl in active:
             for p in fl.processes():
-                _stop(p)
+                stop_process(p)
     if errors:
         raise FlyError("\n".join(errors))
     return out  # type: ignore[return-value]

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import select
 import signal
 import socket
@@ -37,6 +36,7 @@ from companion.estimators import Estimate
 from companion.failsafe import DivergenceMonitor, FailsafeParams, LinkWatch, position_stale
 from companion.mavlink_io import mavlink
 from companion.model import NominalModel
+from mission.fly import child_env, stop_process
 from mission.waypoints import load_mission
 from sitl.endpoint import Endpoint, EndpointError
 from sitl.frames import ned_to_world
@@ -177,10 +177,6 @@ def test_handover_height_and_config_lookup() -> None:
 
 
 # ------------------------------------------------------------------ real processes
-def _env() -> dict[str, str]:
-    return {**os.environ, "MAVLINK20": "1", "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-
-
 class Procs:
     """SITL and companion subprocesses of one test, stopped at teardown."""
 
@@ -190,7 +186,8 @@ class Procs:
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
         out = open(self.tmp / f"{name}.out", "w")  # noqa: SIM115 - the child owns it
-        p = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, env=_env(), stdout=out, stderr=subprocess.STDOUT)
+        p = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, env=child_env(), stdout=out,
+                             stderr=subprocess.STDOUT)
         out.close()
         self.procs.append(p)
         return p
@@ -209,13 +206,7 @@ class Procs:
 
     def close(self) -> None:
         for p in self.procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            stop_process(p)
 
 
 @pytest.fixture

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -14,6 +13,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, free_udp_port
 
+from mission.fly import child_env
 from sitl.endpoint import Endpoint
 from sitl.linkfault import (
     FaultModel,
@@ -172,10 +172,6 @@ def _relay(*args: str) -> list[str]:
     return [sys.executable, "-m", "sitl.linkfault", *args]
 
 
-def _env() -> dict[str, str]:
-    return {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
-
-
 def test_relay_usage_errors_exit_2() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
@@ -188,7 +184,7 @@ def test_relay_usage_errors_exit_2() -> None:
             (["--reverse", "bogus=1"], "unknown fault 'bogus'"),
         ]
         for args, msg in cases:
-            r = subprocess.run(_relay(*args), cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=20)
+            r = subprocess.run(_relay(*args), cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=20)
             assert r.returncode == 2, (args, r.stderr)
             lines = r.stderr.strip().splitlines()
             assert len(lines) == 1 and lines[0].startswith("linkfault: ") and msg in lines[0], (args, r.stderr)
@@ -216,7 +212,7 @@ def test_relay_process_both_ways(tmp_path: Path) -> None:
         _relay("--listen", f"udpin:127.0.0.1:{listen}", "--to", f"udpout:127.0.0.1:{comp.getsockname()[1]}",
                "--seed", "4", "--forward", "loss=0.3", "--reverse", "duplicate=0.5,latency_ms=30",
                "--stats", str(stats)),
-        cwd=ROOT, env=_env(), stderr=subprocess.PIPE, text=True,
+        cwd=ROOT, env=child_env(), stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         assert p.stderr is not None
@@ -285,5 +281,5 @@ def test_fly_puts_the_relay_between_sitl_and_companion(tmp_path: Path) -> None:
 
 def test_fly_cli_rejects_a_bad_link_fault() -> None:
     r = subprocess.run([sys.executable, "-m", "mission", "fly", "--link-fault", "loss=2", "--runs-dir", "/nonexistent"],
-                       cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=60)  # fmt: skip
+                       cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=60)  # fmt: skip
     assert r.returncode == 2 and "loss must be in [0, 1)" in r.stderr

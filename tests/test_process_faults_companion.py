@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import random
 import signal
 import subprocess
@@ -26,6 +25,7 @@ from conftest import ROOT, free_udp_port
 
 from companion.daemon import EXIT_LINK_LOST, EXIT_OK, JsonlLog, LatencyStats, PreviousRun, _scan_log
 from companion.failsafe import Takeover, takeover
+from mission.fly import child_env
 
 MISSION = """QGC WPL 110
 0\t1\t0\t16\t0\t0\t0\t0\t-22.0\t-47.9\t0.0\t1
@@ -118,10 +118,6 @@ def test_latency_histogram_is_bounded_and_accurate() -> None:
 
 
 # ------------------------------------------------------------------ real processes
-def _env() -> dict[str, str]:
-    return {**os.environ, "MAVLINK20": "1", "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-
-
 class Procs:
     def __init__(self, tmp: Path) -> None:
         self.tmp = tmp
@@ -131,7 +127,7 @@ class Procs:
 
     def _start(self, name: str, argv: list[str]) -> subprocess.Popen:
         with open(self.tmp / f"{name}.out", "a") as out:
-            p = subprocess.Popen(argv, cwd=ROOT, env=_env(), stdout=out, stderr=subprocess.STDOUT)
+            p = subprocess.Popen(argv, cwd=ROOT, env=child_env(), stdout=out, stderr=subprocess.STDOUT)
         self.procs.append(p)
         return p
 

@@ -5,7 +5,6 @@ with a key against a legitimate signed client and rogue senders on the same port
 from __future__ import annotations
 
 import hashlib
-import os
 import re
 import signal
 import socket
@@ -18,6 +17,7 @@ from typing import Any
 import pytest
 from conftest import ROOT, free_udp_port
 
+from mission.fly import child_env, stop_process
 from sitl.mav import mavlink as M
 from sitl.mav.client import MASK_POS, MavClient
 from sitl.mav.links import Link, PayloadPacker, Security
@@ -47,10 +47,6 @@ SHORT_MISSION = """QGC WPL 110
 """
 """Take off to 3 m, hold 2 s, land."""
 FLIGHT_TIMEOUT_S = 60.0
-
-
-def _env() -> dict[str, str]:
-    return {**os.environ, "MAVLINK20": "1", "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
 
 def _key_file(tmp: Path, key: bytes = KEY, name: str = "key") -> Path:
@@ -91,7 +87,7 @@ def test_bad_key_file_is_a_usage_error_with_one_line(module: str, tmp_path: Path
     for path in (tmp_path / "missing.key", empty):
         r = subprocess.run(
             [sys.executable, "-m", module, "--signing-key", str(path)],
-            cwd=ROOT, capture_output=True, text=True, timeout=60, env=_env(),
+            cwd=ROOT, capture_output=True, text=True, timeout=60, env=child_env(),
         )  # fmt: skip
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and str(path) in lines[0], r.stderr
@@ -262,7 +258,7 @@ def test_sitl_obeys_only_the_key(start_sitl, tmp_path: Path) -> None:
 # ------------------------------------------------------------------ the companion with a key
 def _start(tmp: Path, name: str, *args: str) -> subprocess.Popen:
     out = open(tmp / f"{name}.out", "w")  # noqa: SIM115 - the child owns it
-    p = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, env=_env(), stdout=out, stderr=subprocess.STDOUT)
+    p = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, env=child_env(), stdout=out, stderr=subprocess.STDOUT)
     out.close()
     return p
 
@@ -273,15 +269,6 @@ def _wait_output(path: Path, text: str, p: subprocess.Popen, timeout_s: float = 
         assert time.monotonic() < deadline and p.poll() is None, path.read_text()
         time.sleep(0.05)
 
-
-def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
 
 
 def test_companion_with_the_key_flies_the_sitl_with_the_key(tmp_path: Path) -> None:
@@ -311,7 +298,7 @@ def test_companion_with_the_key_flies_the_sitl_with_the_key(tmp_path: Path) -> N
         time.sleep(0.3)  # the SITL reads what is still queued
     finally:
         for p in procs:
-            _stop(p)
+            stop_process(p)
     comp_out = (tmp_path / "companion.out").read_text()
     sitl_out = (tmp_path / "sitl.out").read_text()
     m = re.search(r"signing: (\d+) signed, \d+ unsigned allowed; rejected (\d+)", comp_out)
@@ -334,8 +321,8 @@ def test_companion_with_a_key_ignores_unsigned_telemetry(tmp_path: Path) -> None
         comp.send_signal(signal.SIGTERM)
         assert comp.wait(10) == 0
     finally:
-        _stop(comp)
-        _stop(sitl)
+        stop_process(comp)
+        stop_process(sitl)
     out = (tmp_path / "companion.out").read_text()
     m = re.search(r"signing: 0 signed, 0 unsigned allowed; rejected (\d+) \(unsigned (\d+)\)", out)
     assert m is not None and int(m[1]) == int(m[2]) >= 3, out

@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from sitl.mav import mavlink
-from sitl.mav.fastparse import DatagramDecoder
+from sitl.mav.fastparse import DatagramDecoder, new_parser
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -52,8 +52,7 @@ class MavClient:
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.mav = mavlink.MAVLink(None, system, component)
-        self.parser = mavlink.MAVLink(None, 0, 0)
-        self.parser.robust_parsing = True
+        self.parser = new_parser()
         self.decoder = DatagramDecoder(self.parser)
         self.peer = peer
         self.latest: dict[str, Any] = {}

@@ -24,15 +24,32 @@ HEADER_V2_LEN = HEADER_V2.size
 CRC = struct.Struct("<H")
 CRC_LEN = CRC.size
 CRC_INIT = 0xFFFF
+PARSER_START_LEN = mavlink.HEADER_LEN_V1 + 2
+"""What a fresh pymavlink parser waits for first."""
 _mcrf4xx = getattr(mavlink, "mcrf4xx", None)
 
 
-def _crc(data: bytes | bytearray | memoryview, extra: int) -> int:
-    """MAVLink's CRC-16/MCRF4XX of ``data`` followed by the message's CRC_EXTRA byte."""
+def new_parser() -> Any:
+    """A pymavlink parser for datagrams: robust (bad bytes are reported, not raised)."""
+    p = mavlink.MAVLink(None, 0, 0)
+    p.robust_parsing = True
+    return p
+
+
+def reset_parser(p: Any) -> None:
+    """Forget a partial packet: a UDP datagram never continues in the next one."""
+    p.buf = bytearray()
+    p.buf_index = 0
+    p.expected_length = PARSER_START_LEN
+    p.have_prefix_error = False
+
+
+def _crc(data: bytes, extra: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``data`` followed by the message's CRC_EXTRA byte (``extra``)."""
     if _mcrf4xx is not None:
-        return _mcrf4xx(bytes((extra,)), _mcrf4xx(bytes(data), CRC_INIT))
-    crc = mavlink.x25crc(bytes(data))
-    crc.accumulate(bytes((extra,)))
+        return _mcrf4xx(extra, _mcrf4xx(data, CRC_INIT))
+    crc = mavlink.x25crc(data)
+    crc.accumulate(extra)
     return crc.crc
 
 
@@ -42,7 +59,7 @@ class _Layout:
 
     cls: Any
     unpacker: struct.Struct
-    crc_extra: int
+    crc_extra: bytes
     scalar_order: Any  # itemgetter over the wire tuple, or None when the message has arrays
     spans: tuple[tuple[int, int], ...]  # (first wire index, length) per constructor argument
     has_text: bool
@@ -54,9 +71,10 @@ class _Layout:
         scalar = sum(lengths) == len(lengths)
         getter = None
         if scalar:
-            idx = [o for o in orders]
+            idx = list(orders)
             getter = itemgetter(*idx) if len(idx) > 1 else (lambda t, i=idx[0]: (t[i],))
-        return cls(msgtype, msgtype.unpacker, msgtype.crc_extra, getter, spans, "s" in msgtype.unpacker.format)
+        text = "s" in msgtype.unpacker.format
+        return cls(msgtype, msgtype.unpacker, bytes((msgtype.crc_extra,)), getter, spans, text)
 
 
 class DatagramDecoder:
@@ -92,7 +110,7 @@ class DatagramDecoder:
                 break
             body_end = end - CRC_LEN
             crc = CRC.unpack_from(data, body_end)[0]
-            if crc != _crc(data[i + 1 : body_end], lay.crc_extra):
+            if crc != _crc(bytes(data[i + 1 : body_end]), lay.crc_extra):
                 break
             size = lay.unpacker.size
             payload = data[i + HEADER_V2_LEN : body_end]

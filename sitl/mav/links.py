@@ -27,6 +27,7 @@ from typing import Any, BinaryIO
 
 from sitl.endpoint import Endpoint
 from sitl.mav import COMPONENT_ID, SYSTEM_ID, mavlink
+from sitl.mav.fastparse import new_parser, reset_parser
 from sitl.mav.signing import ACCEPTED, IFLAG_SIGNED, Signer, Verifier
 
 MAX_DATAGRAM_BYTES = 1200
@@ -38,7 +39,6 @@ MAX_DATAGRAMS_PER_POLL = 256
 MAX_LISTEN_PEERS = 16
 """``udpin`` peers kept as links; a new one beyond this replaces the one heard least recently."""
 TLOG_STAMP = struct.Struct(">Q")
-_HEADER_LEN = mavlink.HEADER_LEN_V1 + 2
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
@@ -118,20 +118,6 @@ class TLog:
             self._f.close()
 
 
-def _new_parser() -> Any:
-    p = mavlink.MAVLink(None, 0, 0)
-    p.robust_parsing = True
-    return p
-
-
-def _reset_parser(p: Any) -> None:
-    """Forget a partial packet: a UDP datagram never continues in the next one."""
-    p.buf = bytearray()
-    p.buf_index = 0
-    p.expected_length = _HEADER_LEN
-    p.have_prefix_error = False
-
-
 class Link:
     """One peer: where datagrams go, our sequence numbers towards it and a parser for what it sends."""
 
@@ -155,7 +141,7 @@ class Link:
         self.link_id = link_id & 0xFF
         """The signature's link id (ArduPilot uses the channel number)."""
         self.enc = mavlink.MAVLink(None, SYSTEM_ID, COMPONENT_ID)
-        self.parser = _new_parser()
+        self.parser = new_parser()
         self.out = bytearray()
         self.rx_packets = 0
         self.rx_errors = 0
@@ -213,11 +199,11 @@ class Link:
             msgs = p.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - a garbage datagram must never stop the vehicle
             self.rx_errors += 1
-            _reset_parser(p)
+            reset_parser(p)
             return []
         if p.buf_len() > 0:
             self.rx_errors += 1
-            _reset_parser(p)
+            reset_parser(p)
         good = []
         verifier = None if self.security is None else self.security.verifier
         for m in msgs:
