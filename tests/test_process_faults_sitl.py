@@ -150,9 +150,15 @@ def test_companion_killed_in_flight_hold_then_land(start_sitl, tmp_path: Path) -
     assert np.all(guided[:i_land]) and np.all(mode[i_land:] == M.COPTER_MODE_LAND)
     step = np.diff(tgt_x[:i_land])
     cruise = np.abs(step - SPEED_M_S * FRAME_S) < STILL_M
-    i_brake = int(np.flatnonzero(cruise)[-1]) + 1  # the brake began in (t[i_brake], t[i_brake + 1]]
+    # coasting (no target) is the last run of at least GUID_TIMEOUT of exact cruise steps, less the two frames
+    # the last target's arrival can blur; a brake step can pass for a cruise step on its own (the brake starts
+    # from the vehicle's speed, which crosses the cruise speed), so the run, not the last cruise step, ends it
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], cruise.astype(np.int8), [0]))))
+    runs = edges.reshape(-1, 2)
+    coast = runs[runs[:, 1] - runs[:, 0] >= round(GUID_TIMEOUT_S / FRAME_S) - 2]
+    assert len(coast) > 0, "no coasting after the last target"
+    i_brake = int(coast[-1, 1])  # the brake began in (t[i_brake], t[i_brake + 1]]
     t_last = t[i_brake + 1] - GUID_TIMEOUT_S
-    assert cruise[i_brake - round(GUID_TIMEOUT_S / FRAME_S) + 2 : i_brake].all()  # coasting, no target
     assert t[i_land] - t_last == pytest.approx(FS_TIME_S, abs=2 * FRAME_S)
     brake_s = math.pi * SPEED_M_S / (2 * SHAPE_ACCEL_XY_M_S2)
     still = (t > t[i_brake] + brake_s + FRAME_S) & (t < t[i_land])
