@@ -25,6 +25,7 @@ import numpy as np
 import scipy.linalg
 from filterpy.kalman import KalmanFilter
 
+from companion.filters import GustGate, LowPass
 from companion.model import KalmanParams, NominalModel, ObserverParams
 from sitl.telemetry import Telemetry
 
@@ -48,6 +49,8 @@ class Estimate:
     nis: float = 0.0
     """Normalised innovation squared of the last update (Kalman only; 0 for the observer)."""
     valid: bool = True
+    gust_weight: float = 1.0
+    """Gust activity (0 calm, 1 gust) of a two-filter Kalman estimator (1 for the other estimators)."""
 
 
 class Estimator(Protocol):
@@ -222,19 +225,37 @@ def _discretise(a: np.ndarray, b: np.ndarray, qc: np.ndarray, dt: float) -> tupl
 
 
 class PayloadKalman:
-    """Kalman filter of the payload from position, velocity, IMU specific force, attitude and thrust."""
+    """Kalman filter of the payload from position, velocity, IMU specific force, attitude and thrust.
+
+    With ``calm_gust_force_psd`` > 0 two such filters run on the same samples, differing only in the gust
+    force's intensity: a fast one (``gust_force_psd``) that follows a gust, and a calm one that, with little gust
+    power, reads a payload swinging at its spring frequency as the payload (the fast one cannot tell that swing
+    from a gust force at the same frequency). The estimate is the fast filter's in a gust and the calm one's in
+    calm air (``_blend``). The likelihood of the two does not tell them apart: in a gust the calm one explains
+    the data as well, with a worse payload estimate.
+    """
 
     def __init__(self, model: NominalModel, params: KalmanParams, initial_zp_offset_m: float = 0.0) -> None:
         self.model = model
         self.p = params
         self.A, self.B, self.H_net = kalman_model(model, params)
         self.n = n = self.A.shape[0]
-        q = [0.0, params.uav_accel_psd, 0.0, params.payload_accel_psd, params.gust_force_psd]
-        if n == 6:
-            q = [*q[:4], 0.0, params.gust_force_psd]
-        self.Qc = np.diag(q)
-        self.kf = KalmanFilter(dim_x=n, dim_z=3, dim_u=3)
-        self._cache: dict[int, tuple[np.ndarray, ...]] = {}
+        gust_psds = [params.gust_force_psd]
+        if params.calm_gust_force_psd > 0.0:
+            gust_psds.append(params.calm_gust_force_psd)
+        self.Qcs = []
+        for psd in gust_psds:
+            q = [0.0, params.uav_accel_psd, 0.0, params.payload_accel_psd, psd]
+            if n == 6:
+                q = [*q[:4], 0.0, psd]
+            self.Qcs.append(np.diag(q))
+        self.kfs = [KalmanFilter(dim_x=n, dim_z=3, dim_u=3) for _ in self.Qcs]
+        self.kf = self.kfs[0]
+        self.gust_gate = GustGate(params.gust_detect_n, params.gust_release_s)
+        self.f_slow = LowPass(params.gust_washout_s)
+        self.gust_weight = 1.0
+        self._blend_t = -math.inf
+        self._caches: list[dict[int, tuple[np.ndarray, ...]]] = [{} for _ in self.kfs]
         self._e = np.eye(n)
         self._t = -math.inf
         self._u = known_inputs(0.0, 0.0)
@@ -246,13 +267,14 @@ class PayloadKalman:
         self.late_samples = 0
         self.rejected_samples = 0
 
-    def _mats(self, dt: float) -> tuple[np.ndarray, ...]:
+    def _mats(self, dt: float, model: int = 0) -> tuple[np.ndarray, ...]:
         key = round(dt * DT_KEY_SCALE)
-        mats = self._cache.get(key)
+        cache = self._caches[model]
+        mats = cache.get(key)
         if mats is None:
-            if len(self._cache) > 4096:
-                self._cache.clear()
-            mats = self._cache[key] = _discretise(self.A, self.B, self.Qc, key / DT_KEY_SCALE)
+            if len(cache) > 4096:
+                cache.clear()
+            mats = cache[key] = _discretise(self.A, self.B, self.Qcs[model], key / DT_KEY_SCALE)
         return mats
 
     def _start(self, tel: Telemetry) -> None:
@@ -267,17 +289,41 @@ class PayloadKalman:
             GUST_FORCE_INIT_STD_N**2,
             1.0,
         ]
-        self.kf.x = np.array(x0[: self.n])
-        self.kf.P = np.diag(p0[: self.n])
+        for kf in self.kfs:
+            kf.x = np.array(x0[: self.n])
+            kf.P = np.diag(p0[: self.n])
         self._t = min(tel.pos_t_s, tel.vel_t_s)
         self._started = True
 
     def _predict_to(self, t: float) -> None:
         dt = t - self._t
         if dt > MIN_DT_S:
-            phi, gam, qd = self._mats(dt)
-            self.kf.predict(u=self._u, B=gam, F=phi, Q=qd)
+            for j, kf in enumerate(self.kfs):
+                phi, gam, qd = self._mats(dt, j)
+                kf.predict(u=self._u, B=gam, F=phi, Q=qd)
             self._t = t
+
+    def _update(self, y: np.ndarray, r_mat: np.ndarray, h: np.ndarray) -> None:
+        for kf in self.kfs:
+            kf.update(y, R=r_mat, H=h)
+        innov = np.atleast_1d(self.kf.y)
+        self.nis = float(innov @ np.atleast_2d(self.kf.SI) @ innov)
+
+    def _blend(self, t_s: float) -> np.ndarray:
+        """The state estimate: the gust filter's in a gust, the calm filter's in calm air, weighted by the gust
+        activity the gust filter's force shows; while it is high the calm filter is restarted from the gust
+        filter, so it takes over from a good state when the air calms."""
+        if len(self.kfs) == 1:
+            return self.kf.x
+        dt = t_s - self._blend_t if math.isfinite(self._blend_t) else 0.0
+        self._blend_t = t_s
+        fast, calm = self.kfs
+        f = float(fast.x[4])
+        w = self.gust_gate(f - self.f_slow(f, dt), dt)
+        if w >= self.p.gust_hold_weight:
+            calm.x, calm.P = fast.x.copy(), fast.P.copy()
+        self.gust_weight = w
+        return w * fast.x + (1.0 - w) * calm.x
 
     def update(self, tel: Telemetry) -> Estimate | None:
         if not (math.isfinite(tel.pos_t_s) and math.isfinite(tel.vel_t_s) and math.isfinite(tel.thrust_t_s)):
@@ -320,20 +366,26 @@ class PayloadKalman:
             h = np.array([r[1] for r in group])
             y = np.array([r[2] for r in group])
             r_mat = np.diag([r[3] for r in group])
-            self.kf.update(y, R=r_mat, H=h)
-            innov = np.atleast_1d(self.kf.y)
-            self.nis = float(innov @ np.atleast_2d(self.kf.SI) @ innov)
+            self._update(y, r_mat, h)
             if self.nis > p.innovation_gate:
                 self.outliers += 1
         if math.isfinite(tel.accel_t_s):
             self._u = known_inputs(a_z, vz)
         # predict a copy forward to the frame time: the estimate is for now, not for when the samples were taken
-        x = self.kf.x
+        x = self._blend(tel.t_s)
         lag = tel.t_s - self._t
         if lag > MIN_DT_S:
             phi, gam, _ = self._mats(lag)
             x = phi @ x + gam @ self._u
         fs = m.stiffness_n_m * (x[0] - x[2] - m.rest_length_m) + m.damping_n_s_m * (x[1] - x[3])
         return Estimate(
-            tel.t_s, float(x[2]), float(x[3]), float(x[0]), float(x[1]), float(x[4]), float(fs), self.nis
+            tel.t_s,
+            float(x[2]),
+            float(x[3]),
+            float(x[0]),
+            float(x[1]),
+            float(x[4]),
+            float(fs),
+            self.nis,
+            gust_weight=self.gust_weight,
         )

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from companion.estimators import Estimate
+from companion.filters import GustGate, LowPass
 from companion.model import LawParams, NominalModel
 from sitl.autopilot import CommandFilter
 from sitl.reference import RefSample
@@ -67,21 +68,6 @@ class CorrectionLimiter:
 def _with_vertical(ref: RefSample, dz: float, dvz: float, daz: float) -> Target:
     (x, y, z), (vx, vy, vz), (ax, ay, az) = ref.pos, ref.vel, ref.acc
     return Target((x, y, z + dz), (vx, vy, vz + dvz), (ax, ay, az + daz), ref.yaw_rad, ref.yaw_rate_rad_s)
-
-
-@dataclass(slots=True)
-class LowPass:
-    """First-order low-pass of time constant tau_s, started at its first input (no start-up transient)."""
-
-    tau_s: float
-    y: float = math.nan
-
-    def __call__(self, x: float, dt: float) -> float:
-        if not math.isfinite(self.y):
-            self.y = x
-        elif dt > 0.0:
-            self.y += (x - self.y) * (1.0 - math.exp(-dt / self.tau_s))
-        return self.y
 
 
 class OffLaw:
@@ -135,19 +121,9 @@ class ImprovedLaw:
         self.t_s = -math.inf
         self.d_est_m = 0.0
         self.last_correction_m = 0.0
-        self.envelope_n = 0.0
-
-    def _gate(self, f_n: float, dt: float) -> float:
-        """1 without a gate (``gate_force_n`` 0); else e^2 / (e^2 + g^2) of the peak envelope e of the washed-out
-        gust force (instant attack, ``gate_release_s`` release): near 0 in calm air, where the estimate is noise
-        that the correction would only pass on to the payload, near 1 in a gust."""
-        g = self.p.gate_force_n
-        if g <= 0.0:
-            return 1.0
-        decay = math.exp(-dt / self.p.gate_release_s) if dt > 0.0 else 1.0
-        self.envelope_n = max(abs(f_n), self.envelope_n * decay)
-        e2 = self.envelope_n * self.envelope_n
-        return e2 / (e2 + g * g)
+        self.gate = GustGate(p.gate_force_n, p.gate_release_s)
+        """Noise gate (``gate_force_n`` 0: none): near 0 in calm air, where the estimate is noise that the
+        correction would only pass on to the payload, near 1 in a gust."""
 
     def _ref_derivatives(self, t_s: float, acc_z: float) -> tuple[float, float]:
         """Jerk (m/s^3) and snap (m/s^4) of the reference height by central differences of its acceleration."""
@@ -201,7 +177,7 @@ class ImprovedLaw:
         comp = (est.spring_force_n - f_uav - mp * (g + a_uav)) / m.total_mass_kg
         daz += comp - self.comp_washout(comp, dt)
         # noise gate: the estimate-driven part acts in proportion to the gust activity the estimate shows
-        gate = self._gate(f, dt)
+        gate = self.gate(f, dt)
         dz, dvz, daz = dz_ref + gate * dz, dvz_ref + gate * dvz, daz_ref + gate * daz
         # the companion's own stiff height loop on the UAV's deviation from the target it commands, at the
         # frame rate, through the acceleration (the autopilot's loop with Table 2 gains is slow)

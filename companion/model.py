@@ -87,6 +87,17 @@ class KalmanParams:
     gust_force_omega_rad_s: float = 0.0
     """> 0: the gust force is a second-order (critically damped) process of this bandwidth instead, so the
     filter expects little gust power at the payload's spring frequency; gust_force_psd then drives its rate."""
+    calm_gust_force_psd: float = 0.0
+    """> 0: a second, calm filter with this gust-force intensity runs beside the first and gives the estimate
+    in calm air (``PayloadKalman``); 0: one filter."""
+    gust_detect_n: float = 0.3
+    """Two filters: the washed-out gust force (N) of the fast filter at which the estimate is half each's."""
+    gust_release_s: float = 2.0
+    """Two filters: release time constant of the gust detector's envelope (s)."""
+    gust_washout_s: float = 5.0
+    """Two filters: washout of the detector's force (its static part is model mismatch, not gust)."""
+    gust_hold_weight: float = 0.5
+    """Two filters: above this gust activity the calm filter is restarted from the fast one at every frame."""
     init_payload_std_m: float = 0.3
     innovation_gate: float = 50.0
     """Normalised innovation squared above which a measurement set is counted as an outlier."""

@@ -72,6 +72,7 @@ class CompanionPipeline:
             "zp_hat_m": e.zp_m if e else math.nan,
             "gust_force_hat_n": e.gust_force_n if e else math.nan,
             "nis": e.nis if e else math.nan,
+            "gust_weight": e.gust_weight if e else math.nan,
             "d_est_m": getattr(self.law, "d_est_m", math.nan),
             "correction_m": getattr(self.law, "last_correction_m", math.nan),
         }

@@ -82,6 +82,7 @@ class Autopilot:
         self.dt_s = 1.0 / params.rate_hz
         self.g = plant.body.g_m_s2
         self.m_tilde = params.total_mass_kg or (plant.body.mass_kg + plant.payload.mass_kg)
+        self.lean_floor_n = params.lean_thrust_floor_ratio * self.m_tilde * plant.body.g_m_s2
         self.ix, self.iy, self.iz = plant.body.ixx_kg_m2, plant.body.iyy_kg_m2, plant.body.izz_kg_m2
         w, z = params.cmd_filter_omega_rad_s, params.cmd_filter_zeta
         self.f_phi = CommandFilter(w, z, initial_state[IPHI])
@@ -114,8 +115,9 @@ class Autopilot:
         tilt = max(math.cos(ph) * math.cos(th), math.cos(p.tilt_max_rad))
         u1 = self.m_tilde * (az + self.g) / tilt
         u1 = max(u1, 1e-3)
-        ux = self.m_tilde * ax / u1
-        uy = self.m_tilde * ay / u1
+        u_lean = max(u1, self.lean_floor_n)
+        ux = self.m_tilde * ax / u_lean
+        uy = self.m_tilde * ay / u_lean
         cps, sps = math.cos(ps), math.sin(ps)
         tmax = p.tilt_max_rad
         phi_d = math.asin(sat(ux * sps - uy * cps))

@@ -135,6 +135,11 @@ class AutopilotParams:
     cmd_filter_omega_rad_s: float = 25.0
     cmd_filter_zeta: float = 1.0
     tilt_max_rad: float = 0.6
+    lean_thrust_floor_ratio: float = 0.5
+    """The lean angles come from the lateral acceleration against at least this fraction of the hover thrust:
+    the paper's asin(m~ a_x / U1) is singular as U1 -> 0 (a gust stronger than the weight), where it would
+    command full tilt for any small error and throw the vehicle sideways when the thrust returns; ArduCopter and
+    PX4 likewise keep the lean angle from following a collapsing throttle."""
     rate_hz: float = 500.0
     total_mass_kg: float | None = None
     """The autopilot's m~ = m + m_p; None: the plant's true total mass (the paper's assumption)."""

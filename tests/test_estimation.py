@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -49,6 +50,21 @@ def test_kalman_accuracy_in_and_out_of_gust(case1_runs) -> None:
     assert inside <= 0.02
 
 
+def test_two_filters_hand_over_in_and_out_of_the_gust(case1_runs) -> None:
+    """The Kalman estimate is the fast (gust) filter's inside the gust and the calm filter's well outside it."""
+    log = case1_runs["kalman"]
+    g, t, w = log.scenario.gust, log["frame_t"], log["diag_gust_weight"]
+    assert np.mean(w[(t > g.t_on_s + 1.0) & (t < g.t_off_s)]) > 0.6  # seed 1: a mild gust
+    assert np.max(w[t < g.t_on_s]) < 0.05 and np.max(w[t > g.t_off_s + 15.0]) < 0.05
+
+
+def test_one_filter_without_a_calm_intensity() -> None:
+    cfg = load_config("case1", sensors="ideal")
+    assert len(PayloadKalman(cfg.model, cfg.kalman).kfs) == 2
+    single = PayloadKalman(cfg.model, load_config("case1", sensors="realistic").kalman)
+    assert len(single.kfs) == 1 and single.gust_weight == 1.0
+
+
 def test_paper_observer_is_exact_outside_the_gust_and_biased_inside(case1_runs) -> None:
     """The RDO has no model of the gust force on the UAV: it reads it as spring force (docs/estimation.md)."""
     out, inside = _errors_in_and_out_of_gust(case1_runs["observer"])
@@ -67,18 +83,22 @@ def test_observer_gain_places_well_damped_poles() -> None:
     assert np.allclose(observer_gain(cfg.model, cfg.observer)[:, 1], 0.0)
 
 
-@pytest.mark.parametrize("kind", ["kalman", "observer"])
-def test_converges_from_a_wrong_initial_estimate(kind: str) -> None:
+@pytest.mark.parametrize(("kind", "settled_s"), [("kalman", 32.0), ("observer", 8.0)])
+def test_converges_from_a_wrong_initial_estimate(kind: str, settled_s: float) -> None:
+    """From 0.15 m off, in calm air. The two-filter Kalman estimator is slow at this: its fast filter reads the
+    error as a gust force swinging at the payload's frequency, and the detector hands over to the calm filter only
+    as that swing decays (measured: under 3 mm after ~30 s, 1 mm after ~36 s)."""
     sc = load_scenario("case1")
+    sc = dataclasses.replace(sc, gust=dataclasses.replace(sc.gust, enabled=False))
     ref = load_mission(sc.mission).to_trajectory()
     cfg = load_config("case1", sensors="ideal")
     pipe = CompanionPipeline(cfg, ref, "off", kind, initial_zp_offset_m=0.15)
-    log = run(sc, ref, seed=1, companion=pipe, duration_s=12.0)
+    log = run(sc, ref, seed=1, companion=pipe, duration_s=settled_s + 4.0)
     e = np.abs(log["diag_zp_hat_m"] - log["frame_zp"])
     t = log["frame_t"]
     assert e[0] > 0.05  # it really started wrong (0.15 m, already partly corrected by the first update)
-    assert np.max(e[t > 8.0]) < 0.003  # measured: the Kalman error decays with a ~2.6 s time constant
-    assert np.max(e[t > 8.0]) < 0.1 * e[0]
+    assert np.max(e[t > settled_s]) < 0.003
+    assert np.max(e[t > settled_s]) < 0.1 * e[0]
 
 
 def test_kalman_beats_observer_with_realistic_sensors() -> None:
@@ -136,11 +156,10 @@ def test_correction_limiter_bounds_magnitude_and_rate() -> None:
 def test_improved_beats_off_on_iae_dyn(name: str) -> None:
     off = run_one(RunSpec(name, "off", 1))
     imp = run_one(RunSpec(name, "improved", 1))
-    assert imp["iae_dyn_m_s"] < 0.8 * off["iae_dyn_m_s"]
+    assert imp["iae_dyn_m_s"] < 0.35 * off["iae_dyn_m_s"]
     assert imp["peak_dyn_m"] < off["peak_dyn_m"]
     assert imp["uav_track_rms_m"] <= 2.0 * off["uav_track_rms_m"]
-    if name == "case1":  # in case 2 the payload's own gust share dominates its acceleration (docs/reproduction.md)
-        assert imp["payload_acc_rms_m_s2"] < off["payload_acc_rms_m_s2"]
+    assert imp["payload_acc_rms_m_s2"] < 0.9 * off["payload_acc_rms_m_s2"]
 
 
 def test_improved_is_stable_with_a_mismatched_model() -> None:
@@ -196,10 +215,10 @@ def test_noise_gate_closes_in_calm_air_and_opens_in_a_gust() -> None:
     p = cfg.law
     law = ImprovedLaw(cfg.model, p, load_mission("five_stage.waypoints").to_trajectory())
     dt = 0.02
-    calm = [law._gate(0.1 * (-1) ** k, dt) for k in range(100)]
+    calm = [law.gate(0.1 * (-1) ** k, dt) for k in range(100)]
     assert max(calm) < 0.01
-    assert law._gate(5.0, dt) > 0.9
-    after = [law._gate(0.0, dt) for _ in range(round(5 * p.gate_release_s / dt))]
+    assert law.gate(5.0, dt) > 0.9
+    after = [law.gate(0.0, dt) for _ in range(round(5 * p.gate_release_s / dt))]
     assert after[0] > 0.9 and after[-1] < 0.01
     ungated = ImprovedLaw(cfg.model, load_config("case1", sensors="ideal").law, law.reference)
-    assert ungated._gate(0.0, dt) == 1.0
+    assert ungated.gate(0.0, dt) == 1.0

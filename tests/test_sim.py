@@ -117,3 +117,26 @@ def test_guided_target_propagates_with_its_velocity() -> None:
         veh.tick()
     assert veh.plant.state[0] == pytest.approx(5.0, abs=0.3)
     assert veh.plant.state[7] == pytest.approx(1.0, abs=0.05)
+
+
+@pytest.mark.parametrize("floor", [0.5, 0.0])
+def test_lean_angle_does_not_follow_a_collapsing_thrust(floor: float) -> None:
+    """A target far below asks for (nearly) zero thrust; a 5 cm lateral error must not then command full tilt
+    (the paper's asin(m~ a_x / U1) does, with the floor at 0). With the floor at half the hover thrust the lean is
+    asin(2 a_x / g): 0.36 rad here, twice the hover lean for that error, below the 0.6 rad limit."""
+    from sitl.autopilot import Autopilot
+    from sitl.plant import hover_state
+
+    sc = load_scenario("case1")
+    ap_params = dataclasses.replace(sc.autopilot, lean_thrust_floor_ratio=floor)
+    s = hover_state(sc.plant)
+    ap = Autopilot(ap_params, sc.plant, s)
+    ap.set_target(Target((s[0] + 0.05, s[1], s[2] - 20.0)), 0.0)
+    for k in range(200):  # the command filter settles on the desired angle
+        u1, *_ = ap.update(k * ap.dt_s, s)
+    assert u1 < 1.0
+    tilt = max(abs(a) for a in ap.last_att_cmd[:2])
+    if floor > 0.0:
+        assert tilt < 0.75 * sc.autopilot.tilt_max_rad
+    else:
+        assert tilt == pytest.approx(sc.autopilot.tilt_max_rad, rel=1e-3)
