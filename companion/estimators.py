@@ -255,6 +255,8 @@ class PayloadKalman:
         self.f_slow = LowPass(params.gust_washout_s)
         self.gust_weight = 1.0
         self._blend_t = -math.inf
+        self.restarts = 0
+        """Restarts on a jump in the samples' time of more than ``max_gap_s`` (a link gap, a reboot, garbage)."""
         self._caches: list[dict[int, tuple[np.ndarray, ...]]] = [{} for _ in self.kfs]
         self._e = np.eye(n)
         self._t = -math.inf
@@ -293,6 +295,10 @@ class PayloadKalman:
             kf.x = np.array(x0[: self.n])
             kf.P = np.diag(p0[: self.n])
         self._t = min(tel.pos_t_s, tel.vel_t_s)
+        self._seen = {"pos": -math.inf, "vel": -math.inf, "acc": -math.inf}
+        self.gust_gate = GustGate(p.gust_detect_n, p.gust_release_s)
+        self.f_slow = LowPass(p.gust_washout_s)
+        self._blend_t = -math.inf
         self._started = True
 
     def _predict_to(self, t: float) -> None:
@@ -333,6 +339,10 @@ class PayloadKalman:
             return None
         if not self._started:
             self._start(tel)
+        elif abs(min(tel.pos_t_s, tel.vel_t_s) - self._t) > self.p.max_gap_s:
+            # nothing to predict across (and an exponential of a huge interval overflows): start again
+            self.restarts += 1
+            self._start(tel)
         u_now, a_z = vertical_inputs(tel, self.model.g_m_s2)
         p = self.p
         rows: list[tuple[float, np.ndarray, float, float]] = []  # (t, H row, y - offset, variance)
@@ -353,7 +363,10 @@ class PayloadKalman:
             net = u_now - m.uav_mass_kg * (a_z + m.g_m_s2) - kd_u * vz * abs(vz)
             var = (m.uav_mass_kg * p.accel_std_m_s2) ** 2
             rows.append((tel.accel_t_s, self.H_net, net + m.stiffness_n_m * m.rest_length_m, var))
-        rows.sort(key=lambda r: r[0])
+        t_ref = min(tel.pos_t_s, tel.vel_t_s)
+        kept = [r for r in rows if abs(r[0] - t_ref) <= p.max_gap_s]  # a sample far from its frame's: garbage
+        self.rejected_samples += len(rows) - len(kept)
+        rows = sorted(kept, key=lambda r: r[0])
         i = 0
         while i < len(rows):
             t = rows[i][0]
@@ -374,7 +387,7 @@ class PayloadKalman:
         # predict a copy forward to the frame time: the estimate is for now, not for when the samples were taken
         x = self._blend(tel.t_s)
         lag = tel.t_s - self._t
-        if lag > MIN_DT_S:
+        if MIN_DT_S < lag <= p.max_gap_s:
             phi, gam, _ = self._mats(lag)
             x = phi @ x + gam @ self._u
         fs = m.stiffness_n_m * (x[0] - x[2] - m.rest_length_m) + m.damping_n_s_m * (x[1] - x[3])

@@ -98,6 +98,9 @@ class KalmanParams:
     """Two filters: washout of the detector's force (its static part is model mismatch, not gust)."""
     gust_hold_weight: float = 0.5
     """Two filters: above this gust activity the calm filter is restarted from the fast one at every frame."""
+    max_gap_s: float = 2.0
+    """A sample this much later (or earlier) than the filter's time restarts it: after a link gap or an autopilot
+    reboot the old estimate is worth nothing, and a garbage timestamp must not freeze the filter."""
     init_payload_std_m: float = 0.3
     innovation_gate: float = 50.0
     """Normalised innovation squared above which a measurement set is counted as an outlier."""

@@ -130,6 +130,30 @@ def test_kalman_handles_out_of_order_and_missing_samples() -> None:
     assert est.zp_m == pytest.approx(hang, abs=1e-3)
 
 
+def test_kalman_restarts_on_a_jump_in_time() -> None:
+    """A sample far in the future (garbage, a reboot's clock) restarts the filter without overflow, and so does the
+    next real one, far in the past of it: the estimate is finite throughout and back on the hanging position."""
+    import warnings
+
+    from sitl.telemetry import Telemetry
+
+    cfg = load_config("case1", sensors="ideal")
+    kf = PayloadKalman(cfg.model, cfg.kalman)
+    m, g = cfg.model, cfg.model.g_m_s2
+    base = dict(
+        pos_m=(0.0, 0.0, 0.0), vel_m_s=(0.0, 0.0, 0.0), accel_m_s2=(0.0, 0.0, g), thrust_n=m.total_mass_kg * g
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for ts in [0.0, 0.01, 4.0e6, 0.02, 0.03]:
+            est = kf.update(
+                Telemetry(t_s=ts, pos_t_s=ts, vel_t_s=ts, accel_t_s=ts, thrust_t_s=ts, att_t_s=ts, **base)
+            )
+            assert est is not None and math.isfinite(est.zp_m) and math.isfinite(est.gust_force_n)
+    assert kf.restarts == 2
+    assert est.zp_m == pytest.approx(-m.rest_length_m - m.sag_m, abs=1e-3)
+
+
 def test_paper_law_as_written() -> None:
     cfg = load_config("case1")
     law = PaperLaw(cfg.model, cfg.law)
