@@ -44,9 +44,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+from procnet import udp_sockets  # noqa: E402
 
 from companion.daemon import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP  # noqa: E402
-from mission.fly import read_truth, stage_visits, stop_process  # noqa: E402
+from mission.fly import free_udp_port, read_truth, stage_visits, stop_process  # noqa: E402
 from mission.waypoints import load_mission  # noqa: E402
 from sitl.mav.fuzz import FuzzConfig, FuzzStream, Receiver, counts_line, mavlink  # noqa: E402
 from sitl.mav.streams import SIM_EPOCH_UNIX_US  # noqa: E402
@@ -81,31 +82,6 @@ RATE_TOL = 0.1
 """Heartbeats 1 Hz and setpoints 100 Hz within 10 % over the fuzz window."""
 LATE_SETPOINT_S = 0.05
 FAILSAFE_WORDS = ("stale", "diverged", "left GUIDED", "link lost", "holding", "passive", "disarmed in flight")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((LOOPBACK, 0))
-        return int(s.getsockname()[1])
-
-
-def udp_ports_of(pid: int) -> set[int]:
-    """Local ports of the UDP sockets process ``pid`` holds (Linux /proc)."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    ports = set()
-    with open("/proc/net/udp") as f:
-        for line in f.readlines()[1:]:
-            cols = line.split()
-            if cols[9] in inodes:
-                ports.add(int(cols[1].split(":")[1], 16))
-    return ports
 
 
 def tlog_packets(path: Path) -> list[tuple[float, int, int, int]]:
@@ -259,7 +235,8 @@ def main() -> int:
         if not gcs.heartbeats:
             raise SystemExit("bench_fuzz: no heartbeat from the SITL")
         params0 = gcs.read_params()
-        link_ports = udp_ports_of(sitl.pid) - {listen_port, gcs.sitl_addr[1] if gcs.sitl_addr else -1}
+        gcs_port = gcs.sitl_addr[1] if gcs.sitl_addr else -1
+        link_ports = {port for port, _ in udp_sockets(sitl.pid)} - {listen_port, gcs_port}
         if len(link_ports) != 1:
             raise SystemExit(f"bench_fuzz: cannot tell the SITL's companion link among UDP ports {link_ports}")
         sitl_link = (LOOPBACK, link_ports.pop())

@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+from procnet import udp_sockets  # noqa: E402
 
 from mission.fly import stop_process  # noqa: E402
 from mission.waypoints import load_mission  # noqa: E402
@@ -108,29 +109,11 @@ def _status_kb(pid: int, key: str) -> int:
     return -1
 
 
-def _socket_inodes(pid: int) -> set[str]:
-    out = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            t = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if t.startswith("socket:["):
-            out.add(t[8:-1])
-    return out
-
-
 def sample_proc(pid: int) -> ProcSample:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime, stime
-    inodes = _socket_inodes(pid)
-    rxq = 0
-    with open("/proc/net/udp") as f:
-        for line in f.readlines()[1:]:
-            cols = line.split()
-            if cols[9] in inodes:
-                rxq += int(cols[4].split(":")[1], 16)
+    rxq = sum(queued for _, queued in udp_sockets(pid))
     return ProcSample(_status_kb(pid, "VmRSS"), _status_kb(pid, "VmHWM"), cpu, len(os.listdir(f"/proc/{pid}/fd")),
                       rxq)
 

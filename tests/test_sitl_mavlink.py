@@ -513,37 +513,8 @@ def test_fast_packed_messages_equal_pymavlink_ones() -> None:
         sock.close()
 
 
-def test_land_detector_needs_a_second_at_the_ground_not_climbing() -> None:
-    """A GUIDED climb that takes over the take-off at ground level keeps flying; a target at the ground lands."""
-    from sitl.mav.copter import Copter, GuidedTarget
-    from sitl.mav.params import FlightConfig, ParamState
-    from sitl.params import load_scenario
-
-    c = Copter(ParamState(load_scenario("case1"), FlightConfig()), 0, lambda _sev, _text: None)
-    assert (c.set_mode(M.COPTER_MODE_GUIDED), c.arm(), c.request_takeoff(10)) == (ACCEPTED,) * 3
-    now = 0
-
-    def run(seconds: float) -> None:
-        nonlocal now
-        for _ in range(round(seconds * 1e6 / c.tick_us)):
-            c.step(now)
-            now += c.tick_us
-
-    run(0.2)
-    climb = GuidedTarget(M.MAV_FRAME_LOCAL_NED, MASK_POS_VEL_ACC, (0.0, 0.0, -0.01), (0.0, 0.0, -0.2), (0, 0, 0), 0, 0)
-    c.guided_target(climb)
-    run(2.0)
-    assert c.flying and c.vehicle.plant.state[2] > 0.3
-    c.guided_target(GuidedTarget(M.MAV_FRAME_LOCAL_NED, MASK_POS, (0.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0), 0, 0))
-    run(3.0)
-    assert not c.flying and c.armed  # landed in GUIDED: disarmed after DISARM_DELAY
-    run(10.5)
-    assert not c.armed
-
-
-# ------------------------------------------------------------------ setpoint validation and failsafes
-def _copter_in_air(config=None, alt_m: float = 10.0):
-    """An in-process Copter hovering at ``alt_m`` after its take-off; (copter, texts, run(seconds))."""
+def _copter_taking_off(config=None, alt_m: float = 10.0):
+    """An in-process Copter, GUIDED, armed, its take-off to ``alt_m`` accepted; (copter, texts, run(seconds))."""
     from sitl.mav.copter import Copter
     from sitl.mav.params import FlightConfig, ParamState
     from sitl.params import load_scenario
@@ -559,6 +530,30 @@ def _copter_in_air(config=None, alt_m: float = 10.0):
             c.step(now)
             now += c.tick_us
 
+    return c, texts, run
+
+
+def test_land_detector_needs_a_second_at_the_ground_not_climbing() -> None:
+    """A GUIDED climb that takes over the take-off at ground level keeps flying; a target at the ground lands."""
+    from sitl.mav.copter import GuidedTarget
+
+    c, _, run = _copter_taking_off()
+    run(0.2)
+    climb = GuidedTarget(M.MAV_FRAME_LOCAL_NED, MASK_POS_VEL_ACC, (0.0, 0.0, -0.01), (0.0, 0.0, -0.2), (0, 0, 0), 0, 0)
+    c.guided_target(climb)
+    run(2.0)
+    assert c.flying and c.vehicle.plant.state[2] > 0.3
+    c.guided_target(GuidedTarget(M.MAV_FRAME_LOCAL_NED, MASK_POS, (0.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0), 0, 0))
+    run(3.0)
+    assert not c.flying and c.armed  # landed in GUIDED: disarmed after DISARM_DELAY
+    run(10.5)
+    assert not c.armed
+
+
+# ------------------------------------------------------------------ setpoint validation and failsafes
+def _copter_in_air(config=None, alt_m: float = 10.0):
+    """An in-process Copter hovering at ``alt_m`` after its take-off; (copter, texts, run(seconds))."""
+    c, texts, run = _copter_taking_off(config, alt_m)
     while c.landed_state != M.MAV_LANDED_STATE_IN_AIR:
         run(0.1)
     return c, texts, run
