@@ -9,7 +9,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.tomlconfig import build_dataclass, merge_tables, read_toml
+from sitl.tomlconfig import ScenarioError, build_dataclass, merge_tables, read_toml
 
 CONFIG_PACKAGE = "companion.configs"
 
@@ -152,12 +152,20 @@ def load_config(
 
     ``sensors`` layers ``sensors_<profile>.toml`` underneath: what the companion assumes about the noise of the
     autopilot it is connected to (the companion's belief, not the SITL's setting); values the named
-    configuration sets itself win.
+    configuration sets itself win, and its ``[sensors.<profile>.*]`` tables (settings of this vehicle for one
+    profile, e.g. a filter tuning that only suits exact telemetry) win over both.
     """
 
     data, where = read_toml(CONFIG_PACKAGE, name_or_path, "companion config")
+    per_profile = data.pop("sensors", {})
+    if not isinstance(per_profile, dict) or not all(isinstance(v, dict) for v in per_profile.values()):
+        raise ScenarioError(f"{where}: [sensors] must hold one table per sensor profile, e.g. [sensors.ideal.kalman]")
+    for profile, tables in per_profile.items():  # every profile's tables checked, not only the one in use
+        read_toml(CONFIG_PACKAGE, f"sensors_{profile}", "sensor assumption")
+        build_dataclass(CompanionConfig, merge_tables(data, tables), f"{where} [sensors.{profile}]")
     if sensors:  # the sensor profile's assumptions first: a named configuration may override them
         data = merge_tables(read_toml(CONFIG_PACKAGE, f"sensors_{sensors}", "sensor assumption")[0], data)
+        data = merge_tables(data, per_profile.get(sensors, {}))
     if overrides:
         data = merge_tables(data, overrides)
     return build_dataclass(CompanionConfig, data, where)

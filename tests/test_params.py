@@ -38,3 +38,22 @@ def test_companion_config_is_its_own_and_layers_sensor_assumptions() -> None:
     assert ideal.kalman.pos_std_m < real.kalman.pos_std_m
     assert load_config("case2").model.payload_mass_kg == pytest.approx(0.275)
     assert load_config("case1_fast", sensors="ideal").kalman.gust_force_psd > ideal.kalman.gust_force_psd
+
+
+def test_companion_config_per_sensor_profile_tables(tmp_path) -> None:
+    cfg = tmp_path / "veh.toml"
+    cfg.write_text(
+        'extends = "case1"\n[kalman]\ngust_force_psd = 100.0\n'
+        "[sensors.ideal.kalman]\ngust_force_psd = 700.0\n[sensors.realistic.law]\ndamping_ratio = 0.1\n"
+    )
+    ideal, real, bare = (load_config(str(cfg), sensors=s) for s in ("ideal", "realistic", None))
+    assert ideal.kalman.gust_force_psd == 700.0  # the profile's own table wins over the vehicle's [kalman]
+    assert ideal.law.damping_ratio == load_config("case1", sensors="ideal").law.damping_ratio
+    assert real.kalman.gust_force_psd == 100.0 and real.law.damping_ratio == 0.1
+    assert bare.kalman.gust_force_psd == 100.0
+    cfg.write_text('extends = "case1"\n[sensors.ideal.kalman]\ngust_psd = 1.0\n')
+    with pytest.raises(ScenarioError, match=r"sensors\.ideal.*unknown key\(s\) gust_psd"):
+        load_config(str(cfg), sensors="realistic")  # a typo in an unused profile's table is still an error
+    cfg.write_text('extends = "case1"\n[sensors.exact.kalman]\ngust_force_psd = 1.0\n')
+    with pytest.raises(ScenarioError, match="no sensor assumption named 'sensors_exact'"):
+        load_config(str(cfg))
