@@ -186,13 +186,22 @@ def test_improved_beats_off_on_iae_dyn(name: str) -> None:
     assert imp["payload_acc_rms_m_s2"] < 0.9 * off["payload_acc_rms_m_s2"]
 
 
-def test_improved_is_stable_with_a_mismatched_model() -> None:
-    """The companion's nominal k_p and m_p 20 % off the plant's: still stable and still better than off."""
-    off = run_one(RunSpec("case1", "off", 1))
-    for mass, stiff in ((1.2, 0.8), (0.8, 1.2)):
-        rec = run_one(RunSpec("case1", "improved", 1, model_mass_scale=mass, model_stiffness_scale=stiff))
+@pytest.mark.parametrize(
+    ("name", "corners", "iae_ratio"), [("case1", ((1.2, 0.8), (0.8, 1.2)), 1.0), ("case2", ((1.2, 0.8),), 0.6)]
+)
+def test_improved_is_stable_with_a_mismatched_model(
+    name: str, corners: tuple[tuple[float, float], ...], iae_ratio: float
+) -> None:
+    """The companion's nominal k_p and m_p 20 % off the plant's: still stable and still better than off.
+
+    Case 2 with m_p x 1.2, k_p x 0.8 is the hard corner: its payload rings faster than the companion believes,
+    and a too-fast gust-force state reads that ringing as gust (the payload then shook at 13 m/s^2 RMS)."""
+    off = run_one(RunSpec(name, "off", 1))
+    for mass, stiff in corners:
+        rec = run_one(RunSpec(name, "improved", 1, model_mass_scale=mass, model_stiffness_scale=stiff))
         assert math.isfinite(rec["iae_dyn_m_s"]) and rec["uav_track_rms_m"] < 0.1
-        assert rec["iae_dyn_m_s"] < off["iae_dyn_m_s"]
+        assert rec["iae_dyn_m_s"] < iae_ratio * off["iae_dyn_m_s"]
+        assert rec["payload_acc_rms_m_s2"] < 2.0 * off["payload_acc_rms_m_s2"]
 
 
 def test_metrics_from_truth_only(case1_runs) -> None:
