@@ -186,6 +186,15 @@ def test_improved_beats_off_on_iae_dyn(name: str) -> None:
     assert imp["payload_acc_rms_m_s2"] < 0.9 * off["payload_acc_rms_m_s2"]
 
 
+def test_case2_realistic_holds_the_uav_through_an_updraft_stronger_than_its_weight() -> None:
+    """Case 2's seed 0 updraft outweighs the vehicle; with noisy telemetry only the companion's own light height
+    loop (case2.toml [sensors.realistic.law]) keeps the UAV, and with it the payload, near the path."""
+    off = run_one(RunSpec("case2", "off", 0, sensors="realistic"))
+    imp = run_one(RunSpec("case2", "improved", 0, sensors="realistic"))
+    assert imp["iae_dyn_m_s"] < 0.4 * off["iae_dyn_m_s"]  # 0.86 without the loop
+    assert imp["uav_track_rms_m"] < 0.5 * off["uav_track_rms_m"]
+
+
 @pytest.mark.parametrize(
     ("name", "corners", "iae_ratio"), [("case1", ((1.2, 0.8), (0.8, 1.2)), 1.0), ("case2", ((1.2, 0.8),), 0.6)]
 )
