@@ -27,7 +27,6 @@ import json
 import math
 import os
 import re
-import select
 import socket
 import struct
 import subprocess
@@ -44,6 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+from mavwatch import LOOPBACK, MavListener  # noqa: E402
 from procnet import udp_sockets  # noqa: E402
 
 from companion.daemon import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP  # noqa: E402
@@ -52,7 +52,6 @@ from mission.waypoints import load_mission  # noqa: E402
 from sitl.mav.fuzz import FuzzConfig, FuzzStream, Receiver, counts_line, mavlink  # noqa: E402
 from sitl.mav.streams import SIM_EPOCH_UNIX_US  # noqa: E402
 
-LOOPBACK = "127.0.0.1"
 COMPANION_FLIGHT_PARAMS = frozenset({PARAM_GUID_TIMEOUT, PARAM_FS_LAND, PARAM_SPEED_UP})
 """Set by the companion for the flight and restored after it: their change is not the fuzz's."""
 SCENARIO = "case1"
@@ -116,45 +115,27 @@ def per_second(times: np.ndarray, t0: float, t1: float) -> tuple[float, float, f
     return len(t) / (t1 - t0), float(counts.min()), float(gaps.max())
 
 
-class Gcs:
+class Gcs(MavListener):
     """The SITL's ground-station link: heartbeats (wall time, mode, armed) and parameter reads."""
 
     def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((LOOPBACK, 0))
-        self.sock.setblocking(False)
-        self.port = int(self.sock.getsockname()[1])
-        self.parser = mavlink.MAVLink(None, 0, 0)
-        self.parser.robust_parsing = True
+        super().__init__()
         self.enc = mavlink.MAVLink(None, 255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
-        self.sitl_addr: tuple[str, int] | None = None
         self.heartbeats: list[tuple[float, int, bool]] = []
         self.params: dict[str, float] = {}
 
-    def poll(self, timeout_s: float) -> None:
-        r, _, _ = select.select([self.sock], [], [], timeout_s)
-        if not r:
-            return
-        for _ in range(256):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except BlockingIOError:
-                return
-            self.sitl_addr = addr
-            now = time.monotonic()
-            for m in self.parser.parse_buffer(data) or []:
-                t = m.get_type()
-                if t == "HEARTBEAT" and m.get_srcComponent() == 1:
-                    self.heartbeats.append((now, int(m.custom_mode), bool(m.base_mode & ARMED)))
-                elif t == "PARAM_VALUE":
-                    pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
-                    self.params[pid.rstrip("\0")] = float(m.param_value)
-            self.parser.buf, self.parser.buf_index = bytearray(), 0
+    def handle(self, msg: Any, now_s: float) -> None:
+        t = msg.get_type()
+        if t == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            self.heartbeats.append((now_s, int(msg.custom_mode), bool(msg.base_mode & ARMED)))
+        elif t == "PARAM_VALUE":
+            pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            self.params[pid.rstrip("\0")] = float(msg.param_value)
 
     def read_params(self) -> dict[str, float]:
-        assert self.sitl_addr is not None
+        assert self.peer is not None
         self.params = {}
-        self.sock.sendto(mavlink.MAVLink_param_request_list_message(1, 1).pack(self.enc), self.sitl_addr)
+        self.sock.sendto(mavlink.MAVLink_param_request_list_message(1, 1).pack(self.enc), self.peer)
         end = time.monotonic() + PARAM_READ_S
         while time.monotonic() < end:
             self.poll(0.05)
@@ -235,7 +216,7 @@ def main() -> int:
         if not gcs.heartbeats:
             raise SystemExit("bench_fuzz: no heartbeat from the SITL")
         params0 = gcs.read_params()
-        gcs_port = gcs.sitl_addr[1] if gcs.sitl_addr else -1
+        gcs_port = gcs.peer[1] if gcs.peer else -1
         link_ports = {port for port, _ in udp_sockets(sitl.pid)} - {listen_port, gcs_port}
         if len(link_ports) != 1:
             raise SystemExit(f"bench_fuzz: cannot tell the SITL's companion link among UDP ports {link_ports}")

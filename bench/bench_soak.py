@@ -20,15 +20,14 @@ import argparse
 import json
 import math
 import os
-import select
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -37,13 +36,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+from mavwatch import LOOPBACK, MavListener  # noqa: E402
 from procnet import udp_sockets  # noqa: E402
 
-from mission.fly import stop_process  # noqa: E402
+from mission.fly import free_udp_port, stop_process  # noqa: E402
 from mission.waypoints import load_mission  # noqa: E402
-from sitl.mav import mavlink  # noqa: E402
 
-LOOPBACK = "127.0.0.1"
 SCENARIO = "case1"
 LAW = "improved"
 RATE_HZ = 100.0
@@ -152,27 +150,13 @@ class LogCounter:
                 self.end = json.loads(line)
 
 
-class Heartbeats:
+class Heartbeats(MavListener):
     def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((LOOPBACK, 0))
-        self.sock.setblocking(False)
-        self.port = int(self.sock.getsockname()[1])
-        self.parser = mavlink.MAVLink(None, 0, 0)
-        self.parser.robust_parsing = True
+        super().__init__()
         self.count = 0
 
-    def poll(self, timeout_s: float) -> None:
-        r, _, _ = select.select([self.sock], [], [], timeout_s)
-        if not r:
-            return
-        while True:
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except BlockingIOError:
-                return
-            for m in self.parser.parse_buffer(data) or []:
-                self.count += m.get_type() == "HEARTBEAT"
+    def handle(self, msg: Any, now_s: float) -> None:
+        self.count += msg.get_type() == "HEARTBEAT"
 
 
 def slope_per_min(t_s: np.ndarray, v: np.ndarray) -> float:
@@ -193,10 +177,7 @@ def main() -> int:
     d.mkdir(parents=True, exist_ok=True)
     mission = d / "soak.waypoints"
     land_s = write_mission(mission, args.duration_s)
-    port = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    port.bind((LOOPBACK, 0))
-    comp_port = int(port.getsockname()[1])
-    port.close()
+    comp_port = free_udp_port()
     hb = Heartbeats()
     clog = d / "companion.jsonl"
     env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1", "OPENBLAS_NUM_THREADS": "1"}
