@@ -27,6 +27,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from flightcore.units import MS_PER_S  # noqa: E402
 from mission.fly import (  # noqa: E402
     COMPANION_LOG,
     GROUND_HANDOVER_M,
@@ -42,7 +43,6 @@ SCENARIO = "case1"
 LATENCY_MEDIAN_TARGET_US = 1000.0
 LATENCY_P99_TARGET_US = 5000.0
 RTF_TARGET = 20.0
-MS_PER_S = 1000.0
 
 
 def _specs(root: Path, laws: list[str], seed: int, lockstep: bool, sensors: str | None) -> list[FlySpec]:

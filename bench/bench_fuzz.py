@@ -5,7 +5,7 @@ Run: ``python bench/bench_fuzz.py [--datagrams 100000] [--seed 0] [--run-dir DIR
 One real-time flight (case 1, law improved, ideal sensors): ``python -m sitl --speedup 1`` sending to the
 companion and to this script (a ground-station link), with a ``--listen`` port; ``python -m companion`` flying
 ``five_stage.waypoints``. From the moment the vehicle is in the air, this script sends ``--datagrams`` fuzz
-datagrams to each process (``sitl.mav.fuzz``), paced to be done before the mission's land time:
+datagrams to each process (``labtools.fuzz``), paced to be done before the mission's land time:
 
 - to the SITL's ``--listen`` port, from three sockets (three peers), and ``--link-share`` more (20 % by default,
   counted apart) to the port it sends the companion's telemetry from (found in ``/proc``): that socket is
@@ -47,9 +47,9 @@ from mavwatch import LOOPBACK, MavListener  # noqa: E402
 from procnet import udp_sockets  # noqa: E402
 
 from companion.daemon import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP  # noqa: E402
+from flightcore.missionfile import load_mission  # noqa: E402
+from labtools.fuzz import FuzzConfig, FuzzStream, Receiver, counts_line, mavlink  # noqa: E402
 from mission.fly import free_udp_port, read_truth, stage_visits, stop_process  # noqa: E402
-from mission.waypoints import load_mission  # noqa: E402
-from sitl.mav.fuzz import FuzzConfig, FuzzStream, Receiver, counts_line, mavlink  # noqa: E402
 from sitl.mav.streams import SIM_EPOCH_UNIX_US  # noqa: E402
 
 COMPANION_FLIGHT_PARAMS = frozenset({PARAM_GUID_TIMEOUT, PARAM_FS_LAND, PARAM_SPEED_UP})

@@ -1,4 +1,4 @@
-"""Link-fault benchmark: the five-stage mission over a lossy, jittery link (``sitl.linkfault`` between SITL and
+"""Link-fault benchmark: the five-stage mission over a lossy, jittery link (``labtools.linkfault`` between SITL and
 companion), attenuation off and improved, at several loss rates.
 
 Run: ``python bench/bench_linkfault.py [--losses 0,0.05,0.1,0.2] [--jitter-ms 20] [--jobs 2]``. Each flight is
@@ -28,8 +28,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from labtools.linkfault import FaultParams, LinkFault  # noqa: E402
 from mission.fly import GROUND_HANDOVER_M, POLL_S, Flight, FlyError, FlySpec, stop_process  # noqa: E402
-from sitl.linkfault import FaultParams, LinkFault  # noqa: E402
 
 SCENARIO = "case1"
 LAWS = ("off", "improved")

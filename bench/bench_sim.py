@@ -16,8 +16,8 @@ import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+from flightcore.missionfile import load_mission  # noqa: E402
 from mission.simulate import RunSpec, default_workers, run_many, run_one  # noqa: E402
-from mission.waypoints import load_mission  # noqa: E402
 from sitl.params import load_scenario  # noqa: E402
 from sitl.sim import run  # noqa: E402
 

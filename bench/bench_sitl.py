@@ -1,7 +1,7 @@
 """SITL benchmark: real-time factor in --lockstep and --speedup, and real-time telemetry jitter.
 
 Run: ``python bench/bench_sitl.py [--quick]``. Each figure runs ``python -m sitl`` as a subprocess with a
-pymavlink client (``sitl.mav.client``) on loopback UDP:
+pymavlink client (``labtools.client``) on loopback UDP:
 
 - lockstep: the 100 s five-stage flight (case1: 1 kHz physics, 500 Hz autopilot, 100 Hz telemetry); the client
   streams ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU, ATTITUDE_TARGET at 100 Hz and answers every frame with
@@ -25,10 +25,10 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np  # noqa: E402
 
-from mission.waypoints import load_mission  # noqa: E402
-from sitl.frames import world_to_ned  # noqa: E402
-from sitl.mav import mavlink  # noqa: E402
-from sitl.mav.client import MavClient, fly_lockstep  # noqa: E402
+from flightcore.frames import world_to_ned  # noqa: E402
+from flightcore.missionfile import load_mission  # noqa: E402
+from flightcore.wire import mavlink  # noqa: E402
+from labtools.client import MavClient, fly_lockstep  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PORT = 17650

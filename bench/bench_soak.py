@@ -39,8 +39,8 @@ import numpy as np  # noqa: E402
 from mavwatch import LOOPBACK, MavListener  # noqa: E402
 from procnet import udp_sockets  # noqa: E402
 
+from flightcore.missionfile import load_mission  # noqa: E402
 from mission.fly import free_udp_port, stop_process  # noqa: E402
-from mission.waypoints import load_mission  # noqa: E402
 
 SCENARIO = "case1"
 LAW = "improved"

@@ -7,7 +7,7 @@ import socket
 import time
 from typing import Any
 
-from sitl.mav import mavlink
+from flightcore.wire import mavlink
 
 LOOPBACK = "127.0.0.1"
 MAX_DATAGRAMS_PER_POLL = 256

@@ -33,10 +33,10 @@ from companion.daemon import (  # noqa: E402
 from companion.failsafe import FailsafeParams  # noqa: E402
 from companion.mavlink_io import MavlinkLink  # noqa: E402
 from companion.pipeline import ESTIMATORS, LAWS  # noqa: E402
-from mission.waypoints import MissionError  # noqa: E402
-from sitl.endpoint import Endpoint, EndpointError  # noqa: E402
-from sitl.mav.signing import SigningKeyError, load_key  # noqa: E402
-from sitl.tomlconfig import ScenarioError  # noqa: E402
+from flightcore.config import ScenarioError  # noqa: E402
+from flightcore.missionfile import MissionError  # noqa: E402
+from flightcore.wire.endpoint import Endpoint, EndpointError  # noqa: E402
+from flightcore.wire.signing import SigningKeyError, load_key  # noqa: E402
 
 PROG = "payload-companion"
 

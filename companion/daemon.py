@@ -55,9 +55,11 @@ from companion.laws import OffLaw
 from companion.mavlink_io import MavlinkLink, mavlink
 from companion.model import CompanionConfig, load_config
 from companion.pipeline import CompanionPipeline, make_law
-from mission.waypoints import Mission, load_mission
-from sitl.reference import MinJerkLine, Trajectory
-from sitl.telemetry import Target
+from flightcore.missionfile import Mission, load_mission
+from flightcore.records import Target
+from flightcore.trajectory import MinJerkLine, Trajectory
+from flightcore.units import CM_PER_M
+from flightcore.wire.protocol import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID, LOCKSTEP_OFF_TEXT, LOCKSTEP_ON_TEXT
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -91,12 +93,7 @@ PARAM_FS_LAND = "PLD_FS_GUID_TIME"
 PARAM_TOL = 1e-6
 LOCKSTEP_SPIN_S = 0.001
 """In lockstep the link polls this long before sleeping: the next frame comes within a few hundred µs."""
-CM_PER_M = 100.0
 SPEED_TOL_CM_S = 1e-3
-LOCKSTEP_ON_TEXT = "Lockstep: engaged"
-LOCKSTEP_OFF_TEXT = "Lockstep: no answer, real time"
-COMPANION_SYSTEM_ID = 1
-COMPANION_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 GUIDED = mavlink.COPTER_MODE_GUIDED
 IN_AIR_STATES = frozenset({mavlink.MAV_LANDED_STATE_TAKEOFF, mavlink.MAV_LANDED_STATE_IN_AIR})
 NOT_AUTOPILOTS = frozenset({mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER})

@@ -27,7 +27,7 @@ from filterpy.kalman import KalmanFilter
 
 from companion.filters import GustGate, LowPass
 from companion.model import KalmanParams, NominalModel, ObserverParams
-from sitl.telemetry import Telemetry
+from flightcore.records import Telemetry
 
 DT_KEY_SCALE = 1e6
 """Discretisations are cached per sample interval rounded to a microsecond."""

@@ -22,9 +22,9 @@ from typing import Protocol
 from companion.estimators import Estimate
 from companion.filters import GustGate, LowPass
 from companion.model import LawParams, NominalModel
-from sitl.autopilot import CommandFilter
-from sitl.reference import RefSample
-from sitl.telemetry import Target
+from flightcore.records import Target
+from flightcore.shaping import CommandFilter
+from flightcore.trajectory import RefSample
 
 
 class ReferenceFn(Protocol):

@@ -6,8 +6,8 @@ to the autopilot and not to whoever else writes to our port. With a signing key 
 drops (and counts) every message that is not signed with that key, replayed ones included (only RADIO_STATUS is
 accepted unsigned, as ArduPilot does: a HEARTBEAT chooses the autopilot's address, so it must be signed). The
 functions below it are pure: MAVLink messages
-(NED, body FRD, ms/µs of boot time) in, ``sitl.telemetry`` types (z-up world, body FLU, seconds) out, and back.
-Every frame conversion goes through ``sitl.frames``.
+(NED, body FRD, ms/µs of boot time) in, ``flightcore.records`` types (z-up world, body FLU, seconds) out, and back.
+Every frame conversion goes through ``flightcore.frames``.
 """
 
 from __future__ import annotations
@@ -25,19 +25,17 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 only if se
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from sitl.endpoint import Endpoint  # noqa: E402
-from sitl.frames import body_frd_to_flu, euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned  # noqa: E402
-from sitl.mav.fastparse import DatagramDecoder, new_parser, reset_parser  # noqa: E402
-from sitl.mav.signing import ACCEPTED, Signer, Verifier  # noqa: E402
-from sitl.telemetry import Target, Telemetry  # noqa: E402
+from flightcore.frames import body_frd_to_flu, euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned  # noqa: E402
+from flightcore.records import Target, Telemetry  # noqa: E402
+from flightcore.units import MS_PER_S, US_PER_S  # noqa: E402
+from flightcore.wire.endpoint import Endpoint  # noqa: E402
+from flightcore.wire.fastparse import DatagramDecoder, new_parser, reset_parser  # noqa: E402
+from flightcore.wire.protocol import LOCKSTEP_NAME, MASK_POS_VEL_ACC_YAW, MASK_POS_YAW, STATUSTEXT_LEN  # noqa: E402
+from flightcore.wire.signing import ACCEPTED, Signer, Verifier  # noqa: E402
 
 RECV_BYTES = 65535
 SOCKET_BUFFER_BYTES = 1 << 20
 MAX_DATAGRAMS_PER_POLL = 512
-MS_PER_S = 1000.0
-US_PER_S = 1e6
-STATUSTEXT_LEN = 50
-LOCKSTEP_NAME = b"LOCKSTEP"
 UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 """With a signing key, the only message accepted unsigned (a radio cannot sign; it commands nothing)."""
 SIGNING_LINK_ID = 0
@@ -46,20 +44,6 @@ SIGNING_LINK_ID = 0
 TELEMETRY_TYPES = ("ATTITUDE", "LOCAL_POSITION_NED", "HIGHRES_IMU", "ATTITUDE_TARGET")
 """The four streams a ``Telemetry`` frame is built from."""
 
-_VEL_IGNORE = (
-    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
-)
-_ACC_IGNORE = (
-    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-)
-MASK_POS_VEL_ACC_YAW = 0
-"""Position, velocity, acceleration, yaw and yaw rate all used (force bit clear)."""
-MASK_POS_YAW = _VEL_IGNORE | _ACC_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-"""A position hold with a heading."""
 
 
 

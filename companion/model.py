@@ -9,7 +9,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.tomlconfig import ScenarioError, build_dataclass, merge_tables, read_toml
+from flightcore.config import ScenarioError, build_dataclass, merge_tables, read_toml
 
 CONFIG_PACKAGE = "companion.configs"
 

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from companion.estimators import Estimate, Estimator, PayloadKalman, ReducedOrderObserver
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
 from companion.model import CompanionConfig
-from sitl.telemetry import Target, Telemetry
+from flightcore.records import Target, Telemetry
 
 LAWS = ("off", "paper", "improved")
 ESTIMATORS = ("observer", "kalman")

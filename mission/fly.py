@@ -9,7 +9,7 @@ The companion log gives mission time zero (as a SITL frame) and the estimates (f
 Processes and files are the edges; scoring (``score_run``) is a pure function of the two logs.
 
 With a ``link_fault`` (``fly --link-fault 'loss=0.1,jitter_ms=20,seed=3'``) a third process,
-``python -m sitl.linkfault``, sits between them: the SITL sends to the relay, the relay to the companion, and the
+``python -m labtools.linkfault``, sits between them: the SITL sends to the relay, the relay to the companion, and the
 companion's replies go back through it; its counters land in ``linkfault.json`` and in the run record. Real time
 (``--realtime``) is the meaningful clock for link faults. In lockstep the SITL waits for every answer, so latency
 and jitter only cost wall time, and a lost frame or answer makes it fall back to real time until the next answer
@@ -34,12 +34,13 @@ from typing import IO, Any
 
 import numpy as np
 
+from flightcore.missionfile import load_mission
+from flightcore.trajectory import Trajectory
+from flightcore.units import MS_PER_S
+from labtools.linkfault import LinkFault
 from mission.metrics import compute_metrics, first_stage_end_s
 from mission.simulate import companion_config_name
-from mission.waypoints import load_mission
-from sitl.linkfault import LinkFault
 from sitl.params import Scenario, load_scenario
-from sitl.reference import Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOPBACK = "127.0.0.1"
@@ -56,7 +57,6 @@ LINKFAULT_LOCKSTEP_TIMEOUT_S = 0.05
 POLL_S = 0.25
 STOP_TIMEOUT_S = 10.0
 TIME_TOL_S = 1e-6
-MS_PER_S = 1000.0
 LOCKSTEP_TIMEOUT_S = 600.0
 REALTIME_MARGIN_S = 120.0
 STAGE_TOL_M = 0.5
@@ -104,7 +104,7 @@ class FlySpec:
     companion_args: tuple[str, ...] = ()
     sitl_args: tuple[str, ...] = ()
     link_fault: LinkFault | None = None
-    """A ``sitl.linkfault`` relay between SITL and companion (None: they talk directly)."""
+    """A ``labtools.linkfault`` relay between SITL and companion (None: they talk directly)."""
     python: str = field(default=sys.executable)
 
     @property
@@ -138,9 +138,9 @@ def sitl_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
 
 
 def relay_command(spec: FlySpec, listen_port: int, companion_port: int) -> list[str]:
-    """``python -m sitl.linkfault`` from the SITL's port to the companion's, counters into the run folder."""
+    """``python -m labtools.linkfault`` from the SITL's port to the companion's, counters into the run folder."""
     assert spec.link_fault is not None
-    return [spec.python, "-m", "sitl.linkfault", "--listen", f"udpin:{LOOPBACK}:{listen_port}",
+    return [spec.python, "-m", "labtools.linkfault", "--listen", f"udpin:{LOOPBACK}:{listen_port}",
             "--to", f"udpout:{LOOPBACK}:{companion_port}", "--stats", str(spec.run_dir / LINKFAULT_STATS),
             *spec.link_fault.to_args()]  # fmt: skip
 

@@ -18,8 +18,8 @@ import numpy as np
 
 from companion.model import load_config
 from companion.pipeline import CompanionPipeline
+from flightcore.missionfile import load_mission
 from mission.metrics import metrics_from_log
-from mission.waypoints import load_mission
 from sitl.params import load_scenario
 from sitl.sim import run
 

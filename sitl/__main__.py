@@ -16,11 +16,11 @@ import signal  # noqa: E402
 import sys  # noqa: E402
 from types import FrameType  # noqa: E402
 
-from sitl.endpoint import Endpoint, EndpointError  # noqa: E402
+from flightcore.wire.endpoint import Endpoint, EndpointError  # noqa: E402
+from flightcore.wire.signing import SigningKeyError, load_key  # noqa: E402
 from sitl.mav.links import PortInUseError  # noqa: E402
 from sitl.mav.params import FlightConfig  # noqa: E402
 from sitl.mav.server import ServerOptions, SitlServer  # noqa: E402
-from sitl.mav.signing import SigningKeyError, load_key  # noqa: E402
 from sitl.params import ScenarioError, load_scenario  # noqa: E402
 
 DEFAULT_OUTS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")

@@ -16,10 +16,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sitl.frames import wrap_pi
+from flightcore.frames import wrap_pi
+from flightcore.records import Target
+from flightcore.shaping import CommandFilter
 from sitl.params import AutopilotParams, PlantParams, SmcAxisGains
 from sitl.plant import IP, IPHI, IPSI, IQ, IR, ITHETA, IVX, IVY, IVZ, IX, IY, IZ, State
-from sitl.telemetry import Target
 
 
 def sat(x: float) -> float:
@@ -31,28 +32,6 @@ def smc_accel(g: SmcAxisGains, boundary: float, e: float, de: float, dd_ref: flo
     """Acceleration that makes the sliding surface of one axis obey the reaching law."""
     s = g.lam * e + de
     return dd_ref + g.lam * de + g.eta * s + g.eps * sat(s / boundary)
-
-
-@dataclass(slots=True)
-class CommandFilter:
-    """Second-order filter x'' = w^2 (u - x) - 2 zeta w x' giving a smooth command and its two derivatives."""
-
-    omega_rad_s: float
-    zeta: float
-    x: float = 0.0
-    dx: float = 0.0
-    ddx: float = 0.0
-
-    def update(self, u: float, dt: float) -> tuple[float, float, float]:
-        """Advance by dt (s) toward u (semi-implicit Euler, exact enough for omega dt << 1)."""
-        w = self.omega_rad_s
-        self.ddx = w * w * (u - self.x) - 2.0 * self.zeta * w * self.dx
-        self.dx += self.ddx * dt
-        self.x += self.dx * dt
-        return self.x, self.dx, self.ddx
-
-    def reset(self, x: float) -> None:
-        self.x, self.dx, self.ddx = x, 0.0, 0.0
 
 
 @dataclass(slots=True)

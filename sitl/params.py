@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
-from sitl.tomlconfig import ScenarioError, build_dataclass, merge_tables, read_toml
+from flightcore.config import ScenarioError, build_dataclass, merge_tables, read_toml
 
 __all__ = ["ScenarioError", "Scenario", "load_scenario", "sensor_profile"]
 

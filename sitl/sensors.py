@@ -13,9 +13,9 @@ import random
 from collections import deque
 from dataclasses import dataclass, field
 
+from flightcore.records import Telemetry
 from sitl.params import SensorChannel, SensorParams
 from sitl.plant import IP, IPHI, IPSI, IQ, IR, ITHETA, IVX, IVY, IVZ, IX, IY, IZ, State
-from sitl.telemetry import Telemetry
 
 CHANNELS = ("position", "velocity", "attitude", "rates", "accel", "gyro", "thrust")
 TIME_EPS_S = 1e-9

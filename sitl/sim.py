@@ -21,12 +21,12 @@ from typing import Protocol
 
 import numpy as np
 
+from flightcore.records import Target, Telemetry
 from sitl.autopilot import Autopilot
 from sitl.dryden import generate_gust
 from sitl.params import PlantParams, Scenario
 from sitl.plant import IVZP, IZ, IZP, Plant, hover_state, spring_tension
 from sitl.sensors import SensorSuite
-from sitl.telemetry import Target, Telemetry
 
 STATE_NAMES = ("x", "y", "z", "phi", "theta", "psi", "zp", "vx", "vy", "vz", "p", "q", "r", "vzp")
 GUST_MARGIN_S = 1.0
@@ -34,7 +34,7 @@ SEED_STREAMS = {"gust": 0, "sensors": 1}
 
 
 class Reference(Protocol):
-    """A time-parameterised reference (``sitl.reference.Trajectory``)."""
+    """A time-parameterised reference (``flightcore.trajectory.Trajectory``)."""
 
     def sample(self, t_s: float): ...  # -> RefSample(pos, vel, acc, yaw_rad, yaw_rate_rad_s, stage)
 

@@ -36,12 +36,12 @@ from companion.estimators import Estimate
 from companion.failsafe import DivergenceMonitor, FailsafeParams, LinkWatch, position_stale
 from companion.mavlink_io import mavlink
 from companion.model import NominalModel
+from flightcore.frames import ned_to_world
+from flightcore.missionfile import load_mission
+from flightcore.records import Target
+from flightcore.wire.endpoint import Endpoint, EndpointError
+from labtools.client import MavClient
 from mission.fly import child_env, stop_process
-from mission.waypoints import load_mission
-from sitl.endpoint import Endpoint, EndpointError
-from sitl.frames import ned_to_world
-from sitl.mav.client import MavClient
-from sitl.telemetry import Target
 
 SHORT_MISSION = """QGC WPL 110
 0\t1\t0\t16\t0\t0\t0\t0\t-22.0\t-47.9\t0.0\t1

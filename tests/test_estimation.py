@@ -12,11 +12,11 @@ from companion.estimators import PayloadKalman, ReducedOrderObserver, observer_g
 from companion.laws import CorrectionLimiter, PaperLaw
 from companion.model import LawParams, load_config
 from companion.pipeline import CompanionPipeline
+from flightcore.missionfile import load_mission
+from flightcore.trajectory import RefSample
 from mission.metrics import metrics_from_log
 from mission.simulate import RunSpec, run_one
-from mission.waypoints import load_mission
 from sitl.params import load_scenario
-from sitl.reference import RefSample
 from sitl.sim import run
 
 GUST_MARGIN_S = 2.0
@@ -112,7 +112,7 @@ def test_kalman_beats_observer_with_realistic_sensors() -> None:
 def test_kalman_handles_out_of_order_and_missing_samples() -> None:
     cfg = load_config("case1", sensors="ideal")
     kf = PayloadKalman(cfg.model, cfg.kalman)
-    from sitl.telemetry import Telemetry
+    from flightcore.records import Telemetry
 
     m = cfg.model
     hang = -m.rest_length_m - m.sag_m
@@ -135,7 +135,7 @@ def test_kalman_restarts_on_a_jump_in_time() -> None:
     next real one, far in the past of it: the estimate is finite throughout and back on the hanging position."""
     import warnings
 
-    from sitl.telemetry import Telemetry
+    from flightcore.records import Telemetry
 
     cfg = load_config("case1", sensors="ideal")
     kf = PayloadKalman(cfg.model, cfg.kalman)
@@ -224,7 +224,7 @@ def test_metrics_from_truth_only(case1_runs) -> None:
 @pytest.mark.parametrize("kind", ["kalman", "observer"])
 def test_non_finite_samples_are_skipped_not_ingested(kind: str) -> None:
     """A garbage frame (inf attitude, NaN acceleration) gives no estimate and leaves the filter as it was."""
-    from sitl.telemetry import Telemetry
+    from flightcore.records import Telemetry
 
     cfg = load_config("case1", sensors="ideal")
     est_obj = (

@@ -5,8 +5,8 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl.mav import mavlink
-from sitl.mav.fastparse import DatagramDecoder
+from flightcore.wire import mavlink
+from flightcore.wire.fastparse import DatagramDecoder
 
 floats = st.floats(width=32, allow_nan=True, allow_infinity=True)
 u8 = st.integers(0, 255)

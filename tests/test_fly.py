@@ -16,9 +16,9 @@ from typing import Any
 import pytest
 from conftest import ROOT
 
+from flightcore.missionfile import load_mission
 from mission.metrics import METRIC_KEYS
 from mission.simulate import RunSpec, run_one
-from mission.waypoints import load_mission
 
 SCENARIO = "case1"
 SEED = 1

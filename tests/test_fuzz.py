@@ -1,6 +1,6 @@
 """Fuzzing both processes' MAVLink inputs (bounded; ``bench/bench_fuzz.py`` is the long run).
 
-The generator (``sitl.mav.fuzz``) is checked first: its frames are real MAVLink 2, it is seeded, and the frames
+The generator (``labtools.fuzz``) is checked first: its frames are real MAVLink 2, it is seeded, and the frames
 it corrupts can never parse. Then hypothesis feeds arbitrary bytes and fuzz streams to the parsing and dispatch
 code of both sides (the SITL's ``Link.parse`` + ``SitlServer._handle`` on a vehicle in flight, the companion's
 ``MavlinkLink`` + ``CompanionDaemon._dispatch`` in its mission phase, over real loopback UDP): nothing raises, and
@@ -28,11 +28,11 @@ from hypothesis import strategies as st
 
 from companion.daemon import CompanionDaemon, DaemonOptions, JsonlLog, Phase, build_plan
 from companion.mavlink_io import MavlinkLink
-from sitl.endpoint import Endpoint
-from sitl.mav import fuzz
+from flightcore.wire.endpoint import Endpoint
+from labtools import fuzz
+from labtools.client import MASK_POS, MavClient
+from labtools.fuzz import Category, FuzzConfig, FuzzStream, Receiver, mavlink
 from sitl.mav import params as P
-from sitl.mav.client import MASK_POS, MavClient
-from sitl.mav.fuzz import Category, FuzzConfig, FuzzStream, Receiver, mavlink
 from sitl.mav.links import Link
 from sitl.mav.server import ServerOptions, SitlServer
 from sitl.params import load_scenario

@@ -1,4 +1,4 @@
-"""``sitl.linkfault``: the fault model (pure, seeded) and the relay process over real loopback UDP."""
+"""``labtools.linkfault``: the fault model (pure, seeded) and the relay process over real loopback UDP."""
 
 from __future__ import annotations
 
@@ -13,9 +13,8 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, free_udp_port
 
-from mission.fly import child_env
-from sitl.endpoint import Endpoint
-from sitl.linkfault import (
+from flightcore.wire.endpoint import Endpoint
+from labtools.linkfault import (
     FaultModel,
     FaultParams,
     LinkFault,
@@ -25,6 +24,7 @@ from sitl.linkfault import (
     loopback_address,
     parse_spec,
 )
+from mission.fly import child_env
 
 N = 20_000
 PERIOD_S = 0.01
@@ -169,7 +169,7 @@ def test_loopback_only() -> None:
 
 # ------------------------------------------------------------------ the relay process
 def _relay(*args: str) -> list[str]:
-    return [sys.executable, "-m", "sitl.linkfault", *args]
+    return [sys.executable, "-m", "labtools.linkfault", *args]
 
 
 def test_relay_usage_errors_exit_2() -> None:
@@ -264,7 +264,7 @@ def test_fly_puts_the_relay_between_sitl_and_companion(tmp_path: Path) -> None:
     spec = FlySpec("case1", "improved", 0, tmp_path, lockstep=True, link_fault=lf)
     fl = Flight(spec)
     cmd = relay_command(spec, 15000, 15001)
-    assert cmd[1:3] == ["-m", "sitl.linkfault"]
+    assert cmd[1:3] == ["-m", "labtools.linkfault"]
     assert "udpin:127.0.0.1:15000" in cmd and "udpout:127.0.0.1:15001" in cmd
     assert faults_from_args(build_parser().parse_args(cmd[3:])) == lf
     s = sitl_command(spec, fl.sc, 15000)

@@ -1,4 +1,5 @@
-"""The companion cannot see truth: its inputs carry no payload field and it imports no physics."""
+"""The companion cannot see truth: its inputs carry no payload field and it imports no physics (directly here;
+transitively in tests/test_architecture.py)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 import companion
 from companion.estimators import PayloadKalman, ReducedOrderObserver
 from companion.pipeline import CompanionPipeline
-from sitl.telemetry import Telemetry
+from flightcore.records import Telemetry
 
 FORBIDDEN_MODULES = {
     "sitl.plant",
@@ -21,18 +22,6 @@ FORBIDDEN_MODULES = {
     "sitl.params",
     "mission.metrics",
 }
-ALLOWED_SITL = {
-    "sitl.telemetry",
-    "sitl.frames",
-    "sitl.reference",
-    "sitl.autopilot",
-    "sitl.tomlconfig",
-    "sitl.endpoint",
-    "sitl.mav.fastparse",  # MAVLink wire tools: decoding and signing, no physics, no truth
-    "sitl.mav.signing",
-}
-
-
 def test_telemetry_has_no_payload_fields() -> None:
     names = {f.name for f in dataclasses.fields(Telemetry)}
     assert not {n for n in names if "zp" in n or "payload" in n or "tension" in n or "wind" in n}
@@ -58,5 +47,4 @@ def test_companion_package_imports_no_physics_or_truth() -> None:
                 mods = [node.module]
             for mod in mods:
                 assert mod not in FORBIDDEN_MODULES, f"{path.name} imports {mod}"
-                if mod.startswith("sitl."):
-                    assert mod in ALLOWED_SITL, f"{path.name} imports {mod}"
+                assert mod.split(".")[0] not in {"sitl", "mission", "labtools"}, f"{path.name} imports {mod}"

@@ -280,7 +280,7 @@ def test_companion_killed_the_autopilot_holds_then_lands_by_itself(procs: Procs,
     if mission == "short":
         procs.mission.write_text(MISSION.format(hold=60.0))
     else:
-        procs.mission = ROOT / "mission" / "five_stage.waypoints"
+        procs.mission = ROOT / "flightcore" / "missions" / "five_stage.waypoints"
     port = free_udp_port()
     comp = procs.companion(port, "--autopilot-land-s", repr(land_after_s))
     sitl = procs._start("sitl", [sys.executable, "-m", "sitl", "--speedup", "4", "--out", f"udpout:127.0.0.1:{port}",

@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 from conftest import ROOT, free_udp_port
 
-from sitl.mav import mavlink as M
-from sitl.mav.client import MavClient
+from flightcore.wire import mavlink as M
+from labtools.client import MavClient
 from sitl.mav.copter import SHAPE_ACCEL_XY_M_S2
 
 SPEEDUP = "10"
@@ -51,8 +51,8 @@ READY = "STREAMING"
 FLIGHT_WALL_TIMEOUT_S = 40.0
 COMPANION = f"""
 import math
-from sitl.mav import mavlink as M
-from sitl.mav.client import MASK_POS_VEL_ACC, MavClient
+from flightcore.wire import mavlink as M
+from labtools.client import MASK_POS_VEL_ACC, MavClient
 
 c = MavClient({{port}})
 assert c.wait_heartbeat(10) is not None

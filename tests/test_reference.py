@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from sitl.reference import (
+from flightcore.trajectory import (
     MIN_JERK_PEAK_OVER_MEAN,
     Helix,
     HelixLeg,

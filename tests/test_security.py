@@ -17,11 +17,9 @@ from typing import Any
 import pytest
 from conftest import ROOT, free_udp_port
 
-from mission.fly import child_env, stop_process
-from sitl.mav import mavlink as M
-from sitl.mav.client import MASK_POS, MavClient
-from sitl.mav.links import Link, PayloadPacker, Security
-from sitl.mav.signing import (
+from flightcore.wire import mavlink as M
+from flightcore.wire.framing import PayloadPacker
+from flightcore.wire.signing import (
     NEW_STREAM_MAX_AGE_TICKS,
     Signer,
     SigningKeyError,
@@ -31,6 +29,9 @@ from sitl.mav.signing import (
     parse_key,
     ticks_now,
 )
+from labtools.client import MASK_POS, MavClient
+from mission.fly import child_env, stop_process
+from sitl.mav.links import Link, Security
 
 KEY_HEX = "00112233445566778899aabbccddeeff" * 2
 KEY = bytes.fromhex(KEY_HEX)

@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
+from flightcore.missionfile import load_mission
+from flightcore.records import Target
 from mission.metrics import metrics_from_log
-from mission.waypoints import load_mission
 from sitl.params import SensorChannel, load_scenario
 from sitl.sensors import SensorSuite, specific_force_body
 from sitl.sim import Vehicle, run
-from sitl.telemetry import Target
 
 
 def _no_gust(name: str):

@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 from conftest import free_udp_port
 
-from sitl.mav import mavlink as M
-from sitl.mav.client import MavClient
+from flightcore.wire import mavlink as M
+from labtools.client import MavClient
 
 MAVPROXY_SCRIPT = Path(sys.executable).with_name("mavproxy.py")
 ACCEPTED = M.MAV_RESULT_ACCEPTED

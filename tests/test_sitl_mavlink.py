@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, free_udp_port
 
-from sitl.mav import mavlink
-from sitl.mav.client import (
+from flightcore.wire import mavlink
+from labtools.client import (
     MASK_ACC,
     MASK_POS,
     MASK_POS_VEL,
@@ -485,7 +485,8 @@ def test_guided_frames_and_masks_as_arducopter() -> None:
 
 def test_fast_packed_messages_equal_pymavlink_ones() -> None:
     """The hot telemetry messages skip pymavlink's pack: the bytes must parse to the same fields."""
-    from sitl.mav.links import Link, PayloadPacker
+    from flightcore.wire.framing import PayloadPacker
+    from sitl.mav.links import Link
 
     cases = [
         (M.MAVLink_attitude_message, (123, 0.1, -0.2, 3.0, 0.0, 0.5, -0.25)),
@@ -745,7 +746,7 @@ def test_out_of_range_ids_and_strangers_on_an_out_port(start_sitl) -> None:
 
 
 def test_listen_peers_become_links_with_a_good_message_and_are_bounded() -> None:
-    from sitl.endpoint import Endpoint
+    from flightcore.wire.endpoint import Endpoint
     from sitl.mav.links import MAX_LISTEN_PEERS, LinkSet
 
     port = free_udp_port()

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavwp
 
-from mission.waypoints import EARTH_RADIUS_M, MissionError, load_mission, parse_mission
-from sitl.reference import Helix
+from flightcore.missionfile import EARTH_RADIUS_M, MissionError, load_mission, parse_mission
+from flightcore.trajectory import Helix
 
 SHIPPED = ("five_stage.waypoints", "circle.waypoints")
 HOME = "0\t1\t0\t16\t0\t0\t0\t0\t-22.0\t-47.9\t0.0\t1"
@@ -40,7 +40,7 @@ def test_shipped_missions_load_and_match_mavwp(name: str) -> None:
     assert mission.name == name
     assert mission.home == (-22.0, -47.9, 0.0)
     loader = mavwp.MAVWPLoader()
-    with resources.as_file(resources.files("mission").joinpath(name)) as path:
+    with resources.as_file(resources.files("flightcore.missions").joinpath(name)) as path:
         assert loader.load(str(path)) == len(mission.items)
         assert load_mission(path).items == mission.items  # the same file by path
     for ours, theirs in zip(mission.items, loader.wpoints, strict=True):

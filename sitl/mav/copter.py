@@ -20,7 +20,7 @@ reported by a STATUSTEXT at most once a second (ArduCopter does not acknowledge 
 
 Failsafes on missing targets: GUID_TIMEOUT (ArduCopter's) drops the velocity and acceleration of a target not
 renewed in time, so the vehicle stops and holds; PLD_FS_GUID_TIME (this SITL's) switches a GUIDED flight that
-had targets to LAND once none came for that long. NED <-> world conversions go through ``sitl.frames`` only.
+had targets to LAND once none came for that long. NED <-> world conversions go through ``flightcore.frames`` only.
 """
 
 from __future__ import annotations
@@ -30,13 +30,22 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sitl.frames import euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned
-from sitl.mav import mavlink
+from flightcore.frames import euler_ned_to_world, euler_world_to_ned, ned_to_world, world_to_ned
+from flightcore.records import ZERO3, Target, Telemetry
+from flightcore.trajectory import MinJerkLine, min_jerk_duration_s
+from flightcore.units import US_PER_S
+from flightcore.wire import mavlink
+from flightcore.wire.protocol import (
+    ACC_IGNORE,
+    FORCE_SET,
+    POS_IGNORE,
+    VEL_IGNORE,
+    YAW_IGNORE,
+    YAW_RATE_IGNORE,
+)
 from sitl.mav.params import FlightConfig, ParamState
 from sitl.plant import IPSI, IVX, IVY, IVZ, IX, IY, IZ
-from sitl.reference import MinJerkLine, min_jerk_duration_s
 from sitl.sim import Vehicle
-from sitl.telemetry import ZERO3, Target, Telemetry
 
 STABILIZE = mavlink.COPTER_MODE_STABILIZE
 GUIDED = mavlink.COPTER_MODE_GUIDED
@@ -45,9 +54,7 @@ BRAKE = mavlink.COPTER_MODE_BRAKE
 MODES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LAND: "LAND", BRAKE: "BRAKE"}
 ARMABLE_MODES = frozenset({STABILIZE, GUIDED})
 """ArduCopter's LAND and BRAKE do not allow arming."""
-FORCE_MAGIC = 21196
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming/disarming (ArduPilot)."""
-US_PER_S = 1_000_000
 
 LAND_DETECT_Z_M = 0.05
 """Landed (the ground would hold the vehicle) once z (m above home) and the held target z are at most this,"""
@@ -89,24 +96,6 @@ BODY_FRAMES = frozenset({mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFS
 OFFSET_FRAMES = frozenset(
     {mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED}
 )
-POS_IGNORE = (
-    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
-)
-VEL_IGNORE = (
-    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
-)
-ACC_IGNORE = (
-    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-)
-FORCE_SET = mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET
-YAW_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-YAW_RATE_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 
 RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 RESULT_FAILED = mavlink.MAV_RESULT_FAILED

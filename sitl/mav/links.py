@@ -8,7 +8,7 @@ non-blocking; outgoing messages of one tick are packed into as few datagrams as 
 datagram that does not parse is counted and dropped, never raised. Every packet in and out can be copied to a
 MAVProxy-format telemetry log (``TLog``).
 
-With a signing key (``sitl.mav.signing``) every packet sent is signed (each link has its own link id, one
+With a signing key (``flightcore.wire.signing``) every packet sent is signed (each link has its own link id, one
 timestamp clock for all) and every packet received is verified; what the verifier refuses is counted there and
 never reaches the vehicle (nor the tlog). A ``udpin`` peer becomes a link only with its first accepted
 message, and at most ``MAX_LISTEN_PEERS`` of them are kept (the one heard least recently makes room).
@@ -25,10 +25,11 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, BinaryIO
 
-from sitl.endpoint import Endpoint
-from sitl.mav import COMPONENT_ID, SYSTEM_ID, mavlink
-from sitl.mav.fastparse import new_parser, reset_parser
-from sitl.mav.signing import ACCEPTED, IFLAG_SIGNED, Signer, Verifier
+from flightcore.wire import COMPONENT_ID, SYSTEM_ID, mavlink
+from flightcore.wire.endpoint import Endpoint
+from flightcore.wire.fastparse import new_parser, reset_parser
+from flightcore.wire.framing import Packed, frame_v2
+from flightcore.wire.signing import ACCEPTED, IFLAG_SIGNED, Signer, Verifier
 
 MAX_DATAGRAM_BYTES = 1200
 """Largest datagram we build from batched messages (a single bigger message still goes alone)."""
@@ -39,53 +40,6 @@ MAX_DATAGRAMS_PER_POLL = 256
 MAX_LISTEN_PEERS = 16
 """``udpin`` peers kept as links; a new one beyond this replaces the one heard least recently."""
 TLOG_STAMP = struct.Struct(">Q")
-_V2_HEADER = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
-_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
-_CRC_INIT = 0xFFFF
-
-
-def _crc(data: bytes) -> int:
-    """CRC-16/MCRF4XX of MAVLink (fastcrc's when pymavlink found it, else pymavlink's own)."""
-    fast = getattr(mavlink, "mcrf4xx", None)
-    return fast(data, _CRC_INIT) if fast is not None else mavlink.x25crc(data).crc
-
-
-@dataclass(frozen=True, slots=True)
-class Packed:
-    """A message whose payload is packed once; each link frames it with its own sequence number."""
-
-    msg_id: int
-    crc_extra: int
-    payload: bytes
-
-
-class PayloadPacker:
-    """Packs the payload of one pymavlink message type from its constructor arguments (MAVLink 2 truncated).
-
-    The hot telemetry messages go through this instead of pymavlink's ``pack``, which rebuilds a header
-    object and copies the packet several times per message; the bytes on the wire are the same.
-    """
-
-    __slots__ = ("_fields", "_struct", "msg_id", "crc_extra")
-
-    def __init__(self, cls: Any) -> None:
-        names = list(cls.fieldnames)
-        self._fields = tuple((names.index(f), n) for f, n in zip(cls.ordered_fieldnames, cls.array_lengths,
-                                                                  strict=True))
-        self._struct = cls.unpacker
-        self.msg_id = cls.id
-        self.crc_extra = cls.crc_extra
-
-    def __call__(self, *args: Any) -> Packed:
-        vals: list[Any] = []
-        for i, n in self._fields:
-            if n:
-                vals.extend(args[i])
-            else:
-                vals.append(args[i])
-        payload = self._struct.pack(*vals).rstrip(b"\0") or b"\0"
-        return Packed(self.msg_id, self.crc_extra, payload)
 
 
 class PortInUseError(OSError):
@@ -162,10 +116,8 @@ class Link:
         if type(msg) is Packed:
             mid = msg.msg_id
             flags = 0 if sec is None else IFLAG_SIGNED
-            head = _V2_HEADER.pack(_MAGIC_V2, len(msg.payload), flags, 0, enc.seq, SYSTEM_ID, COMPONENT_ID,
-                                   mid & 0xFFFF, mid >> 16)
-            body = head + msg.payload
-            buf = body + _CRC.pack(_crc(body[1:] + bytes((msg.crc_extra,))))
+            buf = frame_v2(mid, msg.crc_extra, msg.payload, enc.seq, SYSTEM_ID, COMPONENT_ID, trim=False,
+                           incompat_flags=flags)
             if sec is not None:
                 buf = sec.signer.sign(buf, self.link_id)
         else:

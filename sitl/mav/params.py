@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from sitl.mav import mavlink
+from flightcore.wire import mavlink
 from sitl.params import Scenario
 
 PARAM_ID_LEN = 16

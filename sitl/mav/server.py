@@ -23,12 +23,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.endpoint import Endpoint
-from sitl.mav import SYSTEM_ID, mavlink
+from flightcore.wire import SYSTEM_ID, mavlink
+from flightcore.wire.endpoint import Endpoint
+from flightcore.wire.protocol import FORCE_MAGIC, LOCKSTEP_OFF_TEXT, LOCKSTEP_ON_TEXT, STATUSTEXT_LEN
+from flightcore.wire.signing import Signer, Verifier
 from sitl.mav import params as P
-from sitl.mav.copter import FORCE_MAGIC, Copter, GuidedTarget
+from sitl.mav.copter import Copter, GuidedTarget
 from sitl.mav.links import Link, LinkSet, Security, TLog, out_link
-from sitl.mav.signing import Signer, Verifier
 from sitl.mav.streams import (
     DATA_STREAMS,
     DEFAULT_INTERVAL_US,
@@ -55,9 +56,6 @@ WAIT_SLICE_S = 0.1
 """Longest single sleep of a lockstep wait, so a signal stops the process promptly."""
 MAX_LAG_S = 0.1
 """Real-time pacing that falls further behind than this resynchronises instead of bursting."""
-STATUSTEXT_LEN = 50
-LOCKSTEP_ON_TEXT = "Lockstep: engaged"
-LOCKSTEP_OFF_TEXT = "Lockstep: no answer, real time"
 TRUTH_COLUMNS = (
     "flight",
     "t_s",

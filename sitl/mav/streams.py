@@ -1,4 +1,4 @@
-"""Telemetry messages built from ``sitl.telemetry.Telemetry``, and the per-link stream schedules.
+"""Telemetry messages built from ``flightcore.records.Telemetry``, and the per-link stream schedules.
 
 Every time field carries simulation time. A measurement's time field is its SAMPLE time (``Telemetry.*_t_s``
 mapped to boot time), which lags the frame by the sensor latency: ATTITUDE uses the attitude sample time,
@@ -17,14 +17,14 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from sitl.frames import body_flu_to_frd, euler_world_to_ned, world_to_ned
-from sitl.mav import mavlink
+from flightcore.frames import body_flu_to_frd, euler_world_to_ned, world_to_ned
+from flightcore.records import Telemetry
+from flightcore.wire import mavlink
+from flightcore.wire.framing import PayloadPacker
 from sitl.mav.copter import BRAKE, GUIDED, Copter
-from sitl.mav.links import PayloadPacker
-from sitl.telemetry import Telemetry
 
 EARTH_RADIUS_M = 6378137.0
-"""WGS-84 equatorial radius of the flat-earth lat/lon about home (as ``mission.waypoints``)."""
+"""WGS-84 equatorial radius of the flat-earth lat/lon about home (as ``flightcore.missionfile``)."""
 SIM_EPOCH_UNIX_US = 1_704_067_200_000_000
 """SYSTEM_TIME.time_unix_usec and tlog stamps are this (2024-01-01T00:00:00Z) plus the simulation time."""
 UINT32 = 0xFFFFFFFF

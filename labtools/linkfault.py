@@ -1,9 +1,9 @@
-"""``python -m sitl.linkfault``: a fault-injecting UDP relay between two loopback peers (e.g. SITL and companion).
+"""``python -m labtools.linkfault``: a fault-injecting UDP relay between two loopback peers (e.g. SITL and companion).
 
 Example (the SITL sends to 14540, the companion listens on 14541)::
 
     python -m companion udpin:127.0.0.1:14541 --mission five_stage.waypoints
-    python -m sitl.linkfault --listen udpin:127.0.0.1:14540 --to udpout:127.0.0.1:14541 --loss 0.1 --jitter-ms 20
+    python -m labtools.linkfault --listen udpin:127.0.0.1:14540 --to udpout:127.0.0.1:14541 --loss 0.1 --jitter-ms 20
     python -m sitl --out udpout:127.0.0.1:14540
 
 Datagrams that peers send to ``--listen`` go *forward* to ``--to`` (each peer through its own socket, so the far
@@ -35,7 +35,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from sitl.endpoint import Endpoint, EndpointError
+from flightcore.units import MS_PER_S
+from flightcore.wire.endpoint import Endpoint, EndpointError
 
 PROG = "linkfault"
 EXIT_USAGE = 2
@@ -43,7 +44,6 @@ DEFAULT_LISTEN = "udpin:127.0.0.1:14540"
 DEFAULT_TO = "udpout:127.0.0.1:14541"
 DIRECTIONS = ("forward", "reverse")
 """forward: from the peers of ``--listen`` to ``--to`` (SITL -> companion); reverse: the replies."""
-MS_PER_S = 1000.0
 RECV_BYTES = 65535
 SOCKET_BUFFER_BYTES = 1 << 20
 MAX_PEERS = 64

@@ -2,7 +2,7 @@
 
 These types hold only what a real autopilot publishes or accepts. There is deliberately no payload field: the
 companion cannot see the payload, and ``tests/test_no_truth.py`` pins that. All vectors are in the z-up world
-frame (or the FLU body frame for IMU quantities); NED exists only in the MAVLink layer (``sitl.frames``).
+frame (or the FLU body frame for IMU quantities); NED exists only in the MAVLink layer (``flightcore.frames``).
 """
 
 from __future__ import annotations

@@ -35,27 +35,21 @@ from __future__ import annotations
 
 import math
 import random
-import struct
 from collections import Counter, deque
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
-from sitl.mav import mavlink
+from flightcore.wire import mavlink
+from flightcore.wire.framing import HEADER_V2_LEN, MAGIC_V1, MAGIC_V2, MAX_PAYLOAD_BYTES, frame_v2, payload_of
+from flightcore.wire.protocol import COMPANION_COMPONENT_ID, FORCE_MAGIC
 from sitl.mav import params as P
 
-MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1
-MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
-V2_HEADER = struct.Struct("<BBBBBBBHB")
-V2_HEADER_BYTES = V2_HEADER.size
-CRC = struct.Struct("<H")
-MAX_PAYLOAD_BYTES = 255
 MAX_UDP_BYTES = 65507
 VEHICLE_SYSTEM = 1
 VEHICLE_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
-COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-FORCE_MAGIC = 21196.0
+COMPANION_COMPONENT = COMPANION_COMPONENT_ID
 FUZZ_SOURCES = ((255, 190), (254, 1), (42, 42), (200, 0))
 """(system, component) of the fuzz frames aimed at the vehicle: never the companion's 1/191."""
 NON_FINITE = (math.nan, math.inf, -math.inf, -math.nan)
@@ -151,48 +145,6 @@ class FuzzConfig:
 
 
 # ---------------------------------------------------------------- framing (pure)
-def crc_x25(data: bytes) -> int:
-    """MAVLink's CRC-16/MCRF4XX (pymavlink's implementation)."""
-    return int(mavlink.x25crc(data).crc)
-
-
-def payload_of(cls: Any, values: Mapping[str, Any]) -> bytes:
-    """The wire payload of pymavlink message class ``cls`` with ``values`` by field name (others zero), packed
-    with the class's own struct, so float fields may hold NaN and infinities. Extension fields included."""
-    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
-    vals: list[Any] = []
-    for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
-        v = values.get(name)
-        if types[name] == "char":
-            vals.append(v if isinstance(v, bytes) else (v or "").encode())
-        elif n:
-            seq = list(v) if v is not None else []
-            vals.extend((seq + [0] * n)[:n])
-        else:
-            vals.append(0 if v is None else v)
-    return cls.unpacker.pack(*vals)
-
-
-def frame_v2(
-    msg_id: int,
-    crc_extra: int,
-    payload: bytes,
-    seq: int,
-    system: int,
-    component: int,
-    trim: bool = True,
-    incompat_flags: int = 0,
-) -> bytes:
-    """A MAVLink 2 frame (unsigned) with a correct CRC. ``trim`` drops trailing zero bytes of the payload, as
-    MAVLink 2 senders do (at least one byte stays)."""
-    if trim:
-        payload = payload.rstrip(b"\0") or b"\0"
-    head = V2_HEADER.pack(MAGIC_V2, len(payload), incompat_flags, 0, seq & 0xFF, system, component,
-                          msg_id & 0xFFFF, msg_id >> 16)
-    body = head + payload
-    return body + CRC.pack(crc_x25(body[1:] + bytes((crc_extra,))))
-
-
 def encode(cls: Any, values: Mapping[str, Any], seq: int, system: int, component: int, trim: bool = True) -> bytes:
     return frame_v2(cls.id, cls.crc_extra, payload_of(cls, values), seq, system, component, trim)
 
@@ -542,7 +494,7 @@ class FuzzStream:
     def _bad_crc(self) -> list[bytes]:
         f = bytearray(self._frame(self._dangerous(), spoof=not self.vehicle))
         # bytes 1 (length) and 7..9 (message id) are left alone: the CRC-16 covers everything else
-        positions = [4, 5, 6, *range(V2_HEADER_BYTES, len(f))]
+        positions = [4, 5, 6, *range(HEADER_V2_LEN, len(f))]
         for pos in self.rng.sample(positions, self.rng.choice((1, 3)) if len(positions) >= 3 else 1):
             f[pos] ^= 1 << self.rng.randrange(8)
         return [bytes(f)]

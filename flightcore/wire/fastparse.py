@@ -16,17 +16,11 @@ from dataclasses import dataclass
 from operator import itemgetter
 from typing import Any
 
-from sitl.mav import mavlink
+from flightcore.wire import mavlink
+from flightcore.wire.framing import CRC, CRC_LEN, HEADER_V2, HEADER_V2_LEN, MAGIC_V2, crc16
 
-MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
-HEADER_V2 = struct.Struct("<BBBBBBBHB")
-HEADER_V2_LEN = HEADER_V2.size
-CRC = struct.Struct("<H")
-CRC_LEN = CRC.size
-CRC_INIT = 0xFFFF
 PARSER_START_LEN = mavlink.HEADER_LEN_V1 + 2
 """What a fresh pymavlink parser waits for first."""
-_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
 
 
 def new_parser() -> Any:
@@ -44,22 +38,13 @@ def reset_parser(p: Any) -> None:
     p.have_prefix_error = False
 
 
-def _crc(data: bytes, extra: bytes) -> int:
-    """MAVLink's CRC-16/MCRF4XX of ``data`` followed by the message's CRC_EXTRA byte (``extra``)."""
-    if _mcrf4xx is not None:
-        return _mcrf4xx(extra, _mcrf4xx(data, CRC_INIT))
-    crc = mavlink.x25crc(data)
-    crc.accumulate(extra)
-    return crc.crc
-
-
 @dataclass(frozen=True, slots=True)
 class _Layout:
     """How one message type's unpacked wire tuple becomes its constructor's arguments."""
 
     cls: Any
     unpacker: struct.Struct
-    crc_extra: bytes
+    crc_extra: int
     scalar_order: Any  # itemgetter over the wire tuple, or None when the message has arrays
     spans: tuple[tuple[int, int], ...]  # (first wire index, length) per constructor argument
     has_text: bool
@@ -74,7 +59,7 @@ class _Layout:
             idx = list(orders)
             getter = itemgetter(*idx) if len(idx) > 1 else (lambda t, i=idx[0]: (t[i],))
         text = "s" in msgtype.unpacker.format
-        return cls(msgtype, msgtype.unpacker, bytes((msgtype.crc_extra,)), getter, spans, text)
+        return cls(msgtype, msgtype.unpacker, msgtype.crc_extra, getter, spans, text)
 
 
 class DatagramDecoder:
@@ -110,7 +95,7 @@ class DatagramDecoder:
                 break
             body_end = end - CRC_LEN
             crc = CRC.unpack_from(data, body_end)[0]
-            if crc != _crc(bytes(data[i + 1 : body_end]), lay.crc_extra):
+            if crc != crc16(bytes(data[i + 1 : body_end]), lay.crc_extra):
                 break
             size = lay.unpacker.size
             payload = data[i + HEADER_V2_LEN : body_end]

@@ -17,19 +17,26 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
-from sitl.mav import mavlink
-from sitl.mav.fastparse import DatagramDecoder, new_parser
+from flightcore.wire import mavlink
+from flightcore.wire.fastparse import DatagramDecoder, new_parser
+from flightcore.wire.protocol import (  # noqa: F401 - the masks are this client's API
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    LOCKSTEP_NAME,
+    LOCKSTEP_ON_TEXT,
+    MASK_ACC,
+    MASK_POS,
+    MASK_POS_VEL,
+    MASK_POS_VEL_ACC,
+    MASK_VEL,
+)
 
-GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 TARGET_SYSTEM = 1
 TARGET_COMPONENT = 1
 RECV_BYTES = 65535
 MAX_DATAGRAMS_PER_POLL = 64
-LOCKSTEP_NAME = b"LOCKSTEP"
 LAND_TIMEOUT_S = 120.0
 """``fly_lockstep`` gives up if the vehicle has not disarmed this long (simulation time) after its LAND."""
-LOCKSTEP_ON_TEXT = "Lockstep: engaged"
 """The STATUSTEXT a ``--lockstep`` SITL sends when a client's answer engages lockstep."""
 
 
@@ -219,28 +226,6 @@ class MavClient:
         return self.recv_match("PARAM_VALUE", lambda m: m.param_id == name, timeout_s)
 
 
-# type_mask values of SET_POSITION_TARGET_LOCAL_NED (yaw and yaw rate ignored)
-_P = (
-    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
-)
-_V = (
-    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
-)
-_A = (
-    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-)
-_Y = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-MASK_POS = _V | _A | _Y
-MASK_VEL = _P | _A | _Y
-MASK_ACC = _P | _V | _Y
-MASK_POS_VEL = _A | _Y
-MASK_POS_VEL_ACC = _Y
 
 
 Vec3 = tuple[float, float, float]

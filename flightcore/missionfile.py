@@ -7,7 +7,7 @@ Item 0 is home (ArduPilot convention, frame MAV_FRAME_GLOBAL, absolute lat/lon/a
 
 Geometry: home is the world origin. MAV_FRAME_LOCAL_NED items are metres north/east/down of home;
 MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT) items are degrees lat/lon (flat-earth about home, ``EARTH_RADIUS_M``) and
-metres above home. Both map to the world frame (x north, y west, z up) through ``sitl.frames.ned_to_world``.
+metres above home. Both map to the world frame (x north, y west, z up) through ``flightcore.frames.ned_to_world``.
 As in ArduPilot, a global-frame location of lat = lon = 0 means "the vehicle's current horizontal position";
 for NAV_LAND a location of (0, 0) in any frame means "land where you are".
 
@@ -25,10 +25,10 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.frames import ned_to_world
-from sitl.reference import HelixLeg, Trajectory, Vec3, Waypoint, from_waypoints
+from flightcore.frames import ned_to_world
+from flightcore.trajectory import HelixLeg, Trajectory, Vec3, Waypoint, from_waypoints
 
-MISSION_PACKAGE = "mission"
+MISSION_PACKAGE = "flightcore.missions"
 MISSION_SUFFIX = ".waypoints"
 HEADER = "QGC WPL 110"
 COMMENT_PREFIX = "#"

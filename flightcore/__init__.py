@@ -1,0 +1,12 @@
+"""The contracts the vehicle (``sitl``) and the companion share, and nothing else.
+
+- ``records``: what crosses the autopilot/companion boundary (``Telemetry`` frames in, ``Target`` out).
+- ``frames``: the one place the physics' z-up world meets MAVLink's NED.
+- ``trajectory``: references (minimum-jerk legs, helices) and their samples; ``shaping``: the command filter.
+- ``missionfile``: the QGC WPL 110 reader and the shipped missions (``missions/``).
+- ``config``: TOML into frozen dataclasses, with errors naming the file and key.
+- ``units``: conversion factors; ``wire``: MAVLink framing, decoding, signing, endpoints, protocol constants.
+
+``sitl`` and ``companion`` depend on this package and never on each other; ``mission`` and ``labtools`` sit on
+top (docs/architecture.md).
+"""
