@@ -1,7 +1,7 @@
 """Link-fault benchmark: the five-stage mission over a lossy, jittery link (``labtools.linkfault`` between SITL and
 companion), attenuation off and improved, at several loss rates.
 
-Run: ``python bench/bench_linkfault.py [--losses 0,0.05,0.1,0.2] [--jitter-ms 20] [--jobs 2]``. Each flight is
+Run: ``python bench/bench_linkfault.py [--losses 0,0.05,0.1,0.2] [--jitter-ms 20] [--workers 2]``. Each flight is
 ``mission.fly`` with a relay process in both directions (the same loss and jitter each way, fault seed
 ``--fault-seed``), real time by default (``--lockstep`` to compare: there jitter only costs wall time). A
 flight that fails (the companion exits non-zero, e.g. during its set-up or take-off when requests were lost) is
@@ -9,7 +9,7 @@ flown again with the next fault seed, up to ``--attempts`` times; the attempts a
 Both laws are also flown without the relay (``direct``; ``--no-baseline`` skips them). Printed: per loss, the
 mission completion (all five stages visited, landed, companion exit 0), IAE_dyn off / improved and the
 reduction, the companion's failsafe events and the relay counters. About 2 minutes of wall time per flight pair
-at ``--jobs 2``.
+at ``--workers 2``.
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ def main() -> int:
     ap.add_argument("--sensors", choices=("ideal", "realistic"), default=None, help="sensor profile")
     ap.add_argument("--lockstep", action="store_true", help="lockstep instead of real time")
     ap.add_argument("--no-baseline", dest="baseline", action="store_false", help="skip the flights without relay")
-    ap.add_argument("--jobs", type=int, default=2, help="flights at a time (each is three processes)")
+    ap.add_argument("--workers", type=int, default=2, help="flights at a time (each is three processes)")
     ap.add_argument("--attempts", type=int, default=3, help="tries per flight (each with the next fault seed)")
     ap.add_argument("--runs-dir", type=Path, default=None, help="keep the run folders here")
     a = ap.parse_args()
@@ -154,7 +154,7 @@ def main() -> int:
                                lockstep=a.lockstep, takeoff_handover_m=GROUND_HANDOVER_M, link_fault=lf)
                 jobs.append(Job(loss, spec))
         t0 = time.perf_counter()
-        fly_jobs(jobs, a.jobs, a.attempts)
+        fly_jobs(jobs, a.workers, a.attempts)
         wall = time.perf_counter() - t0
         print(report(jobs, a, wall))
     return 0

@@ -19,11 +19,17 @@ from typing import Any
 from companion.pipeline import ESTIMATORS, LAWS
 from flightcore.missionfile import MissionError, load_mission
 from labtools.linkfault import LinkFault, LinkFaultError, parse_spec
+from mission.campaign.cli import add_parsers as add_campaign_parsers
 from mission.report import format_table, summarize, write_json
 from mission.simulate import RunSpec, default_workers, run_many
 from sitl.params import ScenarioError, load_scenario
 
 FLY_LOG_PERIOD_S = 10.0
+DEMO_ARGS = ("fly", "--scenario", "case1", "--mission", "five_stage.waypoints", "--attenuation", ",".join(LAWS),
+             "--seeds", "1", "--lockstep", "--workers", "2", "--json", "runs/demo/summary.json",
+             "--plots", "runs/demo/plots", "--runs-dir", "runs/demo/flights")
+"""``make demo``: the five-stage mission, case 1, off/paper/improved, over MAVLink in lockstep, through fly's own
+parser."""
 
 
 def _laws(text: str) -> list[str]:
@@ -55,13 +61,31 @@ def _progress(quiet: bool):
     return show
 
 
+def _seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(w) for w in text.split(",") if w.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from exc
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct comma-separated integers, got {text!r}")
+    return seeds
+
+
+def seeds_of(a: argparse.Namespace) -> list[int]:
+    """The seeds a command flies: ``--seed-list``, else ``--first-seed`` .. ``--first-seed + --seeds - 1``."""
+    return a.seed_list if a.seed_list is not None else list(range(a.first_seed, a.first_seed + a.seeds))
+
+
 def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="case1", help="scenario name (case1, case2, circle) or TOML path")
     p.add_argument("--mission", default=None, help="QGC WPL 110 mission file (default: the scenario's)")
     p.add_argument(
         "--attenuation", type=_laws, default=list(LAWS), help="comma-separated: off,paper,improved"
     )
-    p.add_argument("--seeds", type=int, default=1, help="number of seeds (0..N-1)")
+    p.add_argument("--seeds", type=int, default=1, help="number of seeds (FIRST..FIRST+N-1)")
+    p.add_argument("--first-seed", type=int, default=0, help="seeds are FIRST..FIRST+N-1")
+    p.add_argument("--seed-list", type=_seed_list, default=None, metavar="3,17,40",
+                   help="exactly these seeds (instead of --first-seed/--seeds)")
     p.add_argument("--sensors", choices=("ideal", "realistic"), default=None, help="sensor profile")
     p.add_argument("--json", type=Path, default=None, help="write results here")
     p.add_argument("--plots", type=Path, default=None, help="write PNG figures into this folder")
@@ -83,10 +107,10 @@ def cmd_simulate(a: argparse.Namespace) -> int:
             estimator=a.estimator,
             model_mass_scale=a.model_mass_scale,
             model_stiffness_scale=a.model_stiffness_scale,
-            keep_log=bool(a.plots) and seed == 0,
+            keep_log=bool(a.plots) and seed == seeds_of(a)[0],
         )
         for law in a.attenuation
-        for seed in range(a.seeds)
+        for seed in seeds_of(a)
     ]
     runs = run_many(specs, a.workers, _progress(a.quiet))
     title = f"{sc.name}: {sc.description} | mission {mission} | sensors {sc.sensors.profile} | in-process"
@@ -181,14 +205,14 @@ def cmd_fly(a: argparse.Namespace) -> int:
             estimator=a.estimator,
             model_mass_scale=a.model_mass_scale,
             model_stiffness_scale=a.model_stiffness_scale,
-            keep_log=bool(a.plots) and seed == a.first_seed,
+            keep_log=bool(a.plots) and seed == seeds_of(a)[0],
             takeoff_handover_m=handover,
             companion_args=extra,
             sitl_args=tuple(shlex.split(a.sitl_args)),
             link_fault=link_fault,
         )
         for law in a.attenuation
-        for seed in range(a.first_seed, a.first_seed + a.seeds)
+        for seed in seeds_of(a)
     ]
     transport = TRANSPORTS[a.lockstep]
     if link_fault is not None:
@@ -197,7 +221,7 @@ def cmd_fly(a: argparse.Namespace) -> int:
             print("note: in lockstep, latency and jitter only cost wall time and a loss makes the SITL fall back "
                   "to real time briefly; use --realtime for link-fault experiments", file=sys.stderr)
     try:
-        runs = fly_many(specs, a.jobs, _fly_progress(a.quiet))
+        runs = fly_many(specs, a.workers, _fly_progress(a.quiet))
     except FlyError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -238,8 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
                        help="SITL in lockstep with the companion (default; reproducible)")
     clock.add_argument("--realtime", dest="lockstep", action="store_false", help="SITL paced at wall time")
-    fly.add_argument("--first-seed", type=int, default=0, help="seeds are FIRST..FIRST+N-1")
-    fly.add_argument("--jobs", type=int, default=2, help="flights at a time (each is two processes)")
+    fly.add_argument("--workers", "--jobs", dest="workers", type=int, default=2,
+                     help="flights at a time (each is two processes; --jobs is the old name)")
     fly.add_argument("--runs-dir", type=Path, default=None, help="run folders (default runs/fly-<timestamp>)")
     fly.add_argument("--companion-config", default=None, help="companion model config (default: per scenario)")
     fly.add_argument("--estimator", choices=ESTIMATORS, default=None, help="override the law's estimator")
@@ -253,8 +277,9 @@ def main(argv: list[str] | None = None) -> int:
                      "for one direction); best with --realtime")
     fly.set_defaults(func=cmd_fly)
     demo = sub.add_parser("demo", help="the five-stage flight, case 1, all three laws, over MAVLink (lockstep)")
-    demo.set_defaults(func=cmd_demo)
+    demo.set_defaults(func=lambda d: main([*DEMO_ARGS, *(["--quiet"] if d.quiet else [])]))
     demo.add_argument("--quiet", action="store_true")
+    add_campaign_parsers(sub)
     a = ap.parse_args(argv)
     try:
         return a.func(a)
@@ -264,31 +289,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-
-
-def cmd_demo(a: argparse.Namespace) -> int:
-    """The five-stage mission, case 1, off/paper/improved, over MAVLink in lockstep (SITL + companion processes)."""
-    ns = argparse.Namespace(
-        scenario="case1",
-        mission="five_stage.waypoints",
-        attenuation=list(LAWS),
-        seeds=1,
-        first_seed=0,
-        sensors=None,
-        json=Path("runs/demo/summary.json"),
-        plots=Path("runs/demo/plots"),
-        runs_dir=Path("runs/demo/flights"),
-        quiet=a.quiet,
-        lockstep=True,
-        jobs=2,
-        companion_config=None,
-        estimator=None,
-        model_mass_scale=1.0,
-        model_stiffness_scale=1.0,
-        companion_args="",
-        sitl_args="",
-    )
-    return cmd_fly(ns)
 
 
 if __name__ == "__main__":

@@ -41,6 +41,8 @@ class RunSpec:
     keep_log: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)
     """Companion configuration overrides (tables as in the TOML files)."""
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
+    """Scenario overrides (tables as in the scenario files: the true plant, gust, duration)."""
 
 
 def companion_config_name(scenario: str) -> str:
@@ -48,10 +50,12 @@ def companion_config_name(scenario: str) -> str:
     return name if resources.files("companion.configs").joinpath(f"{name}.toml").is_file() else "default"
 
 
-def run_one(spec: RunSpec) -> dict[str, Any]:
-    """Fly one spec in-process and score it; returns the JSON run record (plus ``log`` if asked)."""
+def run_one(spec: RunSpec, link: Callable[[CompanionPipeline], Any] | None = None) -> dict[str, Any]:
+    """Fly one spec in-process and score it; returns the JSON run record (plus ``log`` if asked).
+
+    ``link`` wraps the companion (e.g. a lossy in-process link, ``mission.campaign.flight.InProcessLink``)."""
     wall0 = time.perf_counter()
-    sc = load_scenario(spec.scenario, sensors=spec.sensors)
+    sc = load_scenario(spec.scenario, sensors=spec.sensors, overrides=spec.scenario_overrides or None)
     mission = load_mission(spec.mission or sc.mission)
     ref = mission.to_trajectory()
     cfg_name = spec.companion_config or companion_config_name(spec.scenario)
@@ -59,7 +63,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     if spec.model_mass_scale != 1.0 or spec.model_stiffness_scale != 1.0:
         cfg = replace(cfg, model=cfg.model.scaled(spec.model_mass_scale, spec.model_stiffness_scale))
     comp = CompanionPipeline(cfg, ref, spec.law, spec.estimator, initial_zp_offset_m=spec.initial_zp_offset_m)
-    log = run(sc, ref, seed=spec.seed, companion=comp)
+    log = run(sc, ref, seed=spec.seed, companion=comp if link is None else link(comp))
     m = metrics_from_log(log)
     rec: dict[str, Any] = {
         "attenuation": spec.law,
