@@ -49,7 +49,8 @@ from procnet import udp_sockets  # noqa: E402
 from companion.daemon import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP  # noqa: E402
 from flightcore.missionfile import load_mission  # noqa: E402
 from labtools.fuzz import FuzzConfig, FuzzStream, Receiver, counts_line, mavlink  # noqa: E402
-from mission.fly import free_udp_port, read_truth, stage_visits, stop_process  # noqa: E402
+from mission.fly import free_udp_port, stop_process  # noqa: E402
+from mission.flyscore import read_truth, stage_visits  # noqa: E402
 from sitl.mav.streams import SIM_EPOCH_UNIX_US  # noqa: E402
 
 COMPANION_FLIGHT_PARAMS = frozenset({PARAM_GUID_TIMEOUT, PARAM_FS_LAND, PARAM_SPEED_UP})

@@ -28,7 +28,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from labtools.linkfault import FaultParams, LinkFault  # noqa: E402
+from labtools.faultmodel import FaultParams, LinkFault  # noqa: E402
 from mission.fly import GROUND_HANDOVER_M, POLL_S, Flight, FlyError, FlySpec, stop_process  # noqa: E402
 
 SCENARIO = "case1"

@@ -2,7 +2,8 @@
 
 - ``records``: what crosses the autopilot/companion boundary (``Telemetry`` frames in, ``Target`` out).
 - ``frames``: the one place the physics' z-up world meets MAVLink's NED.
-- ``trajectory``: references (minimum-jerk legs, helices) and their samples; ``shaping``: the command filter.
+- ``trajectory``: references and their samples (min-jerk line, hold; ``helix``: the circle segment);
+  ``legs``: mission legs (``Waypoint``, ``HelixLeg``) into a trajectory; ``shaping``: the command filter.
 - ``missionfile``: the QGC WPL 110 reader and the shipped missions (``missions/``).
 - ``config``: TOML into frozen dataclasses, with errors naming the file and key.
 - ``units``: conversion factors; ``wire``: MAVLink framing, decoding, signing, endpoints, protocol constants.

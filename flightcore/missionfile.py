@@ -26,7 +26,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore.frames import ned_to_world
-from flightcore.trajectory import HelixLeg, Trajectory, Vec3, Waypoint, from_waypoints
+from flightcore.legs import HelixLeg, Waypoint, from_waypoints
+from flightcore.trajectory import Trajectory, Vec3
 
 MISSION_PACKAGE = "flightcore.missions"
 MISSION_SUFFIX = ".waypoints"

@@ -29,6 +29,9 @@ the fence, velocities and accelerations beyond the limits (refused, the last val
 so they are the one invalid input with a documented effect on the vehicle.
 
 Category weights are per draw: a ``dup_reorder`` draw yields several datagrams.
+
+Long module: one catalogue of categories, each a handful of lines drawing from the same seeded stream and the
+same frame builders; split, the invariant above would have to be checked across files.
 """
 
 from __future__ import annotations

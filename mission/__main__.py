@@ -18,7 +18,7 @@ from typing import Any
 
 from companion.pipeline import ESTIMATORS, LAWS
 from flightcore.missionfile import MissionError, load_mission
-from labtools.linkfault import LinkFault, LinkFaultError, parse_spec
+from labtools.faultmodel import LinkFault, LinkFaultError, parse_spec
 from mission.campaign.cli import add_parsers as add_campaign_parsers
 from mission.report import format_table, summarize, write_json
 from mission.simulate import RunSpec, default_workers, run_many
@@ -273,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     fly.add_argument("--sitl-args", default="", help="extra SITL options, e.g. '--lockstep-timeout-s 5'")
     fly.add_argument("--link-fault", type=_link_fault, default=None, metavar="SPEC",
                      help="relay SITL <-> companion through python -m labtools.linkfault, e.g. "
-                     "'loss=0.1,jitter_ms=20,seed=3' (fields of labtools.linkfault.FaultParams; forward.X / reverse.X "
+                     "'loss=0.1,jitter_ms=20,seed=3' (fields of labtools.faultmodel.FaultParams; forward.X / reverse.X "
                      "for one direction); best with --realtime")
     fly.set_defaults(func=cmd_fly)
     demo = sub.add_parser("demo", help="the five-stage flight, case 1, all three laws, over MAVLink (lockstep)")

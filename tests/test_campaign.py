@@ -113,7 +113,7 @@ class _Echo:
 
 def test_in_process_link_delays_and_drops_in_simulated_time() -> None:
     from flightcore.records import Telemetry
-    from labtools.linkfault import FaultParams, LinkFault
+    from labtools.faultmodel import FaultParams, LinkFault
 
     echo = _Echo()
     link = InProcessLink(echo, LinkFault(FaultParams(loss=0.3, latency_ms=25.0), FaultParams(latency_ms=25.0), 1))

@@ -14,16 +14,8 @@ import pytest
 from conftest import ROOT, free_udp_port
 
 from flightcore.wire.endpoint import Endpoint
-from labtools.linkfault import (
-    FaultModel,
-    FaultParams,
-    LinkFault,
-    LinkFaultError,
-    build_parser,
-    faults_from_args,
-    loopback_address,
-    parse_spec,
-)
+from labtools.faultmodel import FaultModel, FaultParams, LinkFault, LinkFaultError, parse_spec
+from labtools.linkfault import build_parser, faults_from_args, loopback_address
 from mission.fly import child_env
 
 N = 20_000

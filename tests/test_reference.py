@@ -8,16 +8,14 @@ import time
 import numpy as np
 import pytest
 
+from flightcore.helix import Helix
+from flightcore.legs import HelixLeg, Waypoint, from_waypoints
 from flightcore.trajectory import (
     MIN_JERK_PEAK_OVER_MEAN,
-    Helix,
-    HelixLeg,
     Hold,
     MinJerkLine,
     RefSample,
     Trajectory,
-    Waypoint,
-    from_waypoints,
     min_jerk,
 )
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from flightcore.records import Target, Telemetry
-from labtools.linkfault import FaultParams, LinkFault
+from labtools.faultmodel import FaultParams, LinkFault
 from mission.simulate import RunSpec, run_one
 from sitl.params import load_scenario
 
@@ -104,7 +104,7 @@ def _hash(text: str) -> str:
 
 
 class InProcessLink:
-    """A companion behind a lossy, late link (``labtools.linkfault.FaultModel`` per direction, simulated time).
+    """A companion behind a lossy, late link (``labtools.faultmodel.FaultModel`` per direction, simulated time).
 
     Telemetry frames reach the companion when the forward model releases them; its targets reach the autopilot
     when the reverse model does. Between deliveries the autopilot keeps (and propagates) its last target, which
