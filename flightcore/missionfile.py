@@ -42,6 +42,14 @@ EARTH_RADIUS_M = 6378137.0
 MAX_LAT_DEG = 90.0
 MAX_LON_DEG = 180.0
 HOME_INDEX = 0
+MAX_FILE_BYTES = 1 << 20
+"""Largest mission file read (1 MiB, ~15,000 items; ArduCopter stores at most a few hundred)."""
+MAX_RADIUS_M = 300.0
+"""Farthest a location may be from home, horizontally (ArduPilot's FENCE_RADIUS default)."""
+MAX_ALT_M = 100.0
+"""Highest altitude above home (ArduPilot's FENCE_ALT_MAX default)."""
+MAX_SPEED_M_S = 20.0
+"""Fastest DO_CHANGE_SPEED accepted (ArduCopter's WPNAV_SPEED range ends at 2000 cm/s)."""
 
 CMD_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT
 CMD_LOITER_TURNS = mavlink.MAV_CMD_NAV_LOITER_TURNS
@@ -273,6 +281,20 @@ def _location(frame: int, command: int, x: float, y: float, z: float, home: tupl
     return (wx, wy), wz
 
 
+def _check_envelope(cmd: int, xy: tuple[float, float] | None, alt: float, p: list[float],
+                    fail: Callable[[str], MissionError]) -> None:
+    """A NAV item inside the fence: within ``MAX_RADIUS_M`` of home, not below home, not above ``MAX_ALT_M``."""
+    if xy is not None and math.hypot(*xy) > MAX_RADIUS_M:
+        raise fail(f"{_command_name(cmd)} is {math.hypot(*xy):.6g} m from home, outside the {MAX_RADIUS_M:g} m "
+                   f"fence radius")
+    if cmd != CMD_LAND and alt < 0.0:
+        raise fail(f"{_command_name(cmd)} altitude {alt:.6g} m is below home")
+    if alt > MAX_ALT_M:
+        raise fail(f"{_command_name(cmd)} altitude {alt:.6g} m is above the {MAX_ALT_M:g} m ceiling")
+    if cmd == CMD_LOITER_TURNS and xy is not None and math.hypot(*xy) + abs(p[2]) > MAX_RADIUS_M:
+        raise fail(f"NAV_LOITER_TURNS circle of radius {abs(p[2]):.6g} m leaves the {MAX_RADIUS_M:g} m fence")
+
+
 def _check_item(cmd: int, p: list[float], fail: Callable[[str], MissionError]) -> None:
     """Parameter checks per command (P1..P4)."""
     if cmd == CMD_WAYPOINT and p[0] < 0.0:
@@ -288,6 +310,8 @@ def _check_item(cmd: int, p: list[float], fail: Callable[[str], MissionError]) -
             raise fail(f"DO_CHANGE_SPEED speed type P1 must be one of {sorted(kinds)}, got {p[0]}")
         if p[1] <= 0.0:
             raise fail(f"DO_CHANGE_SPEED speed P2 must be > 0 m/s, got {p[1]}")
+        if p[1] > MAX_SPEED_M_S:
+            raise fail(f"DO_CHANGE_SPEED speed P2 {p[1]:.6g} m/s is above the {MAX_SPEED_M_S:g} m/s limit")
 
 
 def parse_mission(text: str, source: str, name: str | None = None) -> Mission:
@@ -342,6 +366,7 @@ def parse_mission(text: str, source: str, name: str | None = None) -> Mission:
                 seen_nav = True
                 assert home is not None
                 xy, alt = _location(frame, cmd, x, y, z, home, fail)
+                _check_envelope(cmd, xy, alt, p, fail)
                 if cmd == CMD_TAKEOFF and alt <= 0.0:
                     raise fail(f"NAV_TAKEOFF altitude must be above home, got {alt} m")
                 if cmd == CMD_LAND:
@@ -377,4 +402,12 @@ def load_mission(path_or_name: str | os.PathLike[str]) -> Mission:
     if not path.is_file():
         raise MissionError(text_name, None, f"no such mission file; shipped missions: "
                                             f"{', '.join(shipped_missions())}")
-    return parse_mission(path.read_text(encoding="utf-8"), str(path), path.name)
+    with open(path, "rb") as f:  # read at most the limit: a huge file is refused, not loaded
+        data = f.read(MAX_FILE_BYTES + 1)
+    if len(data) > MAX_FILE_BYTES:
+        raise MissionError(str(path), None, f"larger than the {MAX_FILE_BYTES} byte limit for a mission file")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MissionError(str(path), None, f"not UTF-8 text (byte {exc.start})") from None
+    return parse_mission(text, str(path), path.name)

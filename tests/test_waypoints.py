@@ -152,3 +152,34 @@ def test_comments_and_blank_lines_are_skipped() -> None:
 def test_unknown_mission_name() -> None:
     with pytest.raises(MissionError, match="five_stage.waypoints"):
         load_mission("no_such_mission.waypoints")
+
+
+@pytest.mark.parametrize(
+    ("item", "reason"),
+    [
+        ("2\t0\t1\t16\t0\t0\t0\t0\t10\t0\t9\t1", "below home"),  # NED down +9 m: 9 m under home
+        ("2\t0\t1\t16\t0\t0\t0\t0\t1e6\t0\t-10\t1", "outside the 300 m fence"),
+        ("2\t0\t1\t16\t0\t0\t0\t0\t1e308\t0\t-10\t1", "outside the 300 m fence"),
+        ("2\t0\t1\t16\t0\t0\t0\t0\t0\t0\t-150\t1", "above the 100 m ceiling"),
+        ("2\t0\t1\t18\t1\t0\t310\t0\t0\t0\t-10\t1", "leaves the 300 m fence"),
+        ("2\t0\t1\t178\t1\t250\t-1\t0\t0\t0\t0\t1", "above the 20 m/s limit"),
+    ],
+)
+def test_geometry_outside_the_envelope_is_refused_with_file_and_line(tmp_path: Path, item: str, reason: str) -> None:
+    path = _mission_file(tmp_path, HOME, TAKEOFF, item, LAND)
+    with pytest.raises(MissionError, match=reason) as err:
+        load_mission(path)
+    assert str(err.value).startswith(f"{path}:4: ")
+
+
+def test_a_huge_mission_file_is_refused_without_reading_it_whole(tmp_path: Path) -> None:
+    from flightcore.missionfile import MAX_FILE_BYTES
+
+    path = tmp_path / "huge.waypoints"
+    with open(path, "w") as f:
+        f.write("QGC WPL 110\n")
+        f.seek(4 * MAX_FILE_BYTES)
+        f.write("\n")
+    with pytest.raises(MissionError, match="byte limit") as err:
+        load_mission(path)
+    assert str(path) in str(err.value)
