@@ -6,6 +6,7 @@ Shared by the SITL's scenarios and the companion's configuration; it knows nothi
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -15,7 +16,21 @@ from typing import Any
 
 
 class ScenarioError(ValueError):
-    """A scenario file that does not match the parameter schema."""
+    """A configuration file (scenario, vehicle, companion) that does not match its schema or its ranges."""
+
+
+ConfigError = ScenarioError
+"""The same error under the name the companion's side uses."""
+
+
+def check_ranges(obj: Any, positive: tuple[str, ...] = (), non_negative: tuple[str, ...] = ()) -> None:
+    """Raise ``ValueError`` naming the first field of ``obj`` that is not > 0 (``positive``) or >= 0
+    (``non_negative``). Meant for ``__post_init__``: ``build_dataclass`` adds the file and table."""
+    for names, ok, what in ((positive, lambda v: v > 0.0, "> 0"), (non_negative, lambda v: v >= 0.0, ">= 0")):
+        for name in names:
+            v = getattr(obj, name)
+            if v is not None and not ok(v):
+                raise ValueError(f"{name} must be {what}, got {v!r}")
 
 
 def build_dataclass(cls: type, data: dict[str, Any], where: str) -> Any:
@@ -31,7 +46,12 @@ def build_dataclass(cls: type, data: dict[str, Any], where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         kwargs[name] = _coerce(hints[name], value, f"{where}.{name}")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:  # a range check of the dataclass: name the file and table too
+        if isinstance(exc, ScenarioError):
+            raise
+        raise ScenarioError(f"{where}: {exc}") from None
 
 
 def _coerce(tp: Any, value: Any, where: str) -> Any:
@@ -50,6 +70,8 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ScenarioError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
-from flightcore.config import ScenarioError, build_dataclass, merge_tables, read_toml
+from flightcore.config import ScenarioError, build_dataclass, check_ranges, merge_tables, read_toml
 
 __all__ = ["ScenarioError", "Scenario", "load_scenario", "sensor_profile"]
 
@@ -30,6 +30,9 @@ class BodyParams:
     izz_kg_m2: float = 0.0231
     g_m_s2: float = 9.81
 
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("mass_kg", "arm_m", "ixx_kg_m2", "iyy_kg_m2", "izz_kg_m2", "g_m_s2"))
+
 
 @dataclass(frozen=True)
 class PayloadParams:
@@ -41,6 +44,10 @@ class PayloadParams:
     rest_length_m: float = 0.20
     cord: bool = False
     """True: an elastic cord that cannot push (tension >= 0); slack events are counted."""
+
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("mass_kg", "stiffness_n_m", "rest_length_m"), non_negative=("damping_n_s_m",))
 
     def sag_m(self, g_m_s2: float) -> float:
         """Static sag delta = m_p g / k_p below the rest length."""
@@ -59,6 +66,15 @@ class AeroParams:
     payload_area_xy_m2: float = 0.01
     payload_area_z_m2: float = 0.0225
 
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            non_negative=(
+                "air_density_kg_m3", "uav_cd", "uav_area_xy_m2", "uav_area_z_m2", "payload_cd", "payload_area_xy_m2",
+                "payload_area_z_m2",
+            ),
+        )
+
 
 @dataclass(frozen=True)
 class ActuatorParams:
@@ -70,6 +86,15 @@ class ActuatorParams:
     torque_max_yaw_n_m: float = 0.5
     lag_s: float = 0.0
 
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            positive=("thrust_max_n", "torque_max_rp_n_m", "torque_max_yaw_n_m"),
+            non_negative=("thrust_min_n", "lag_s"),
+        )
+        if self.thrust_max_n <= self.thrust_min_n:
+            raise ValueError(f"thrust_max_n {self.thrust_max_n} must be above thrust_min_n {self.thrust_min_n}")
+
 
 @dataclass(frozen=True)
 class PlantParams:
@@ -79,6 +104,9 @@ class PlantParams:
     actuator: ActuatorParams = field(default_factory=ActuatorParams)
     dt_s: float = 0.001
     """Fixed physics step (RK4)."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("dt_s",))
 
 
 @dataclass(frozen=True)
@@ -107,6 +135,15 @@ class GustParams:
     mean_wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Steady wind added to the gust, world frame (always on)."""
     seed_offset: int = 0
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            positive=("altitude_m", "airspeed_m_s", "grid_dt_s", "w20_kt", "sigma_w_m_s"),
+            non_negative=("scale", "ramp_s", "t_on_s"),
+        )
+        if self.t_off_s < self.t_on_s:
+            raise ValueError(f"t_off_s {self.t_off_s} must not be before t_on_s {self.t_on_s}")
 
 
 @dataclass(frozen=True)
@@ -144,6 +181,16 @@ class AutopilotParams:
     total_mass_kg: float | None = None
     """The autopilot's m~ = m + m_p; None: the plant's true total mass (the paper's assumption)."""
 
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            positive=(
+                "boundary_pos_m_s", "boundary_att_rad_s", "cmd_filter_omega_rad_s", "cmd_filter_zeta", "tilt_max_rad",
+                "rate_hz", "total_mass_kg",
+            ),
+            non_negative=("lean_thrust_floor_ratio",),
+        )
+
 
 @dataclass(frozen=True)
 class SensorChannel:
@@ -153,6 +200,9 @@ class SensorChannel:
     noise_std: float = 0.0
     bias: float = 0.0
     latency_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("rate_hz",), non_negative=("noise_std", "latency_s"))
 
 
 @dataclass(frozen=True)
@@ -170,6 +220,9 @@ class SensorParams:
     gyro: SensorChannel = field(default_factory=SensorChannel)
     thrust: SensorChannel = field(default_factory=SensorChannel)
 
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("telemetry_rate_hz",))
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -184,6 +237,9 @@ class Scenario:
     gust: GustParams = field(default_factory=GustParams)
     autopilot: AutopilotParams = field(default_factory=AutopilotParams)
     sensors: SensorParams = field(default_factory=SensorParams)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("duration_s", "log_rate_hz"))
 
     @property
     def total_mass_kg(self) -> float:

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import re
+import subprocess
+import sys
+
 import pytest
 
 from companion.model import load_config
@@ -57,3 +61,31 @@ def test_companion_config_per_sensor_profile_tables(tmp_path) -> None:
     cfg.write_text('extends = "case1"\n[sensors.exact.kalman]\ngust_force_psd = 1.0\n')
     with pytest.raises(ScenarioError, match="no sensor assumption named 'sensors_exact'"):
         load_config(str(cfg))
+
+
+BAD_VALUES = [
+    ("[plant.payload]\nmass_kg = -0.44\n", "plant.payload: mass_kg must be > 0"),
+    ("[plant.payload]\nstiffness_n_m = nan\n", "plant.payload.stiffness_n_m: expected a finite number"),
+    ("[plant]\ndt_s = 0.0\n", "plant: dt_s must be > 0"),
+    ("[sensors]\ntelemetry_rate_hz = 0\n", "sensors: telemetry_rate_hz must be > 0"),
+    ("[autopilot]\nrate_hz = 0\n", "autopilot: rate_hz must be > 0"),
+    ("[gust]\nt_on_s = 40.0\nt_off_s = 30.0\n", "gust: t_off_s 30.0 must not be before t_on_s 40.0"),
+    ("[plant.actuator]\nthrust_max_n = inf\n", "thrust_max_n: expected a finite number"),
+]
+
+
+@pytest.mark.parametrize(("table", "message"), BAD_VALUES)
+def test_scenario_values_are_range_checked_with_file_table_and_key(tmp_path, table: str, message: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text('extends = "case1"\n' + table)
+    with pytest.raises(ScenarioError, match=re.escape(message)) as err:
+        load_scenario(str(path))
+    assert str(path) in str(err.value)
+
+
+def test_sitl_exits_cleanly_on_a_bad_scenario_value(tmp_path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text('extends = "case1"\n[plant]\ndt_s = 0.0\n')
+    r = subprocess.run([sys.executable, "-m", "sitl", "--scenario", str(path), "--duration-s", "1"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "dt_s must be > 0" in r.stderr and "Traceback" not in r.stderr
