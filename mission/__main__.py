@@ -11,9 +11,11 @@ from __future__ import annotations
 import argparse
 import math
 import shlex
+import signal
 import sys
 import time
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from companion.pipeline import ESTIMATORS, LAWS
@@ -243,7 +245,19 @@ def cmd_fly(a: argparse.Namespace) -> int:
     return 0
 
 
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(SystemExit):
+    """SIGTERM, raised in the main thread so that every ``finally`` runs (fly stops its SITL and companions)."""
+
+
+def _terminate(signum: int, _frame: FrameType | None) -> None:
+    raise Terminated(EXIT_TERMINATED)
+
+
 def main(argv: list[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, _terminate)
     ap = argparse.ArgumentParser(prog="python -m mission", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     sim = sub.add_parser("simulate", help="in-process closed loop over seeds and laws")
