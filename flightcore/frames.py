@@ -44,3 +44,22 @@ def euler_ned_to_world(roll: float, pitch: float, yaw: float) -> tuple[float, fl
 def wrap_pi(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+EARTH_RADIUS_M = 6378137.0
+"""WGS-84 equatorial radius of the flat-earth (local tangent plane) conversion about home."""
+
+
+def latlon_to_ne(lat_deg: float, lon_deg: float, home_lat_deg: float, home_lon_deg: float) -> tuple[float, float]:
+    """North and east of home (m) of a latitude/longitude (deg), flat earth about home (ArduPilot's small-area
+    approximation; within 0.1 % over a few km)."""
+    north = math.radians(lat_deg - home_lat_deg) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - home_lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(home_lat_deg))
+    return north, east
+
+
+def ne_to_latlon(north_m: float, east_m: float, home_lat_deg: float, home_lon_deg: float) -> tuple[float, float]:
+    """Latitude and longitude (deg) of a point ``north_m``, ``east_m`` of home: the inverse of ``latlon_to_ne``."""
+    lat = home_lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
+    lon = home_lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(home_lat_deg))))
+    return lat, lon

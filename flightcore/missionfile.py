@@ -6,7 +6,7 @@ first column are comments (``mavwp`` reads them as a comment on the next item); 
 Item 0 is home (ArduPilot convention, frame MAV_FRAME_GLOBAL, absolute lat/lon/alt).
 
 Geometry: home is the world origin. MAV_FRAME_LOCAL_NED items are metres north/east/down of home;
-MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT) items are degrees lat/lon (flat-earth about home, ``EARTH_RADIUS_M``) and
+MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT) items are degrees lat/lon (flat-earth about home, ``flightcore.frames.latlon_to_ne``) and
 metres above home. Both map to the world frame (x north, y west, z up) through ``flightcore.frames.ned_to_world``.
 As in ArduPilot, a global-frame location of lat = lon = 0 means "the vehicle's current horizontal position";
 for NAV_LAND a location of (0, 0) in any frame means "land where you are".
@@ -25,7 +25,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightcore.frames import ned_to_world
+from flightcore.frames import latlon_to_ne, ned_to_world
 from flightcore.legs import HelixLeg, Waypoint, from_waypoints
 from flightcore.trajectory import Trajectory, Vec3
 
@@ -37,8 +37,6 @@ COLUMNS = ("INDEX", "CURRENT", "FRAME", "COMMAND", "P1", "P2", "P3", "P4", "X", 
 INT_COLUMNS = frozenset({0, 1, 2, 3, 11})
 FLAGS = (0, 1)
 """Allowed values of CURRENT and AUTOCONTINUE."""
-EARTH_RADIUS_M = 6378137.0
-"""WGS-84 equatorial radius used for the flat-earth lat/lon -> north/east conversion about home."""
 MAX_LAT_DEG = 90.0
 MAX_LON_DEG = 180.0
 HOME_INDEX = 0
@@ -275,8 +273,7 @@ def _location(frame: int, command: int, x: float, y: float, z: float, home: tupl
     if abs(x) > MAX_LAT_DEG or abs(y) > MAX_LON_DEG:
         raise fail(f"latitude/longitude out of range: {x}, {y} (degrees expected)")
     lat0, lon0, _ = home
-    north = math.radians(x - lat0) * EARTH_RADIUS_M
-    east = math.radians(y - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    north, east = latlon_to_ne(x, y, lat0, lon0)
     wx, wy, wz = ned_to_world(north, east, -z)
     return (wx, wy), wz
 

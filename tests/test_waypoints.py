@@ -10,7 +10,8 @@ import pytest
 from pymavlink import mavwp
 
 from flightcore.helix import Helix
-from flightcore.missionfile import EARTH_RADIUS_M, MissionError, load_mission, parse_mission
+from flightcore.frames import EARTH_RADIUS_M
+from flightcore.missionfile import MissionError, load_mission, parse_mission
 
 SHIPPED = ("five_stage.waypoints", "circle.waypoints")
 HOME = "0\t1\t0\t16\t0\t0\t0\t0\t-22.0\t-47.9\t0.0\t1"
