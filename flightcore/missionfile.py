@@ -6,7 +6,7 @@ first column are comments (``mavwp`` reads them as a comment on the next item); 
 Item 0 is home (ArduPilot convention, frame MAV_FRAME_GLOBAL, absolute lat/lon/alt).
 
 Geometry: home is the world origin. MAV_FRAME_LOCAL_NED items are metres north/east/down of home;
-MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT) items are degrees lat/lon (flat-earth about home, ``flightcore.frames.latlon_to_ne``) and
+MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT) items are degrees lat/lon (flat earth about home, ``flightcore.frames``) and
 metres above home. Both map to the world frame (x north, y west, z up) through ``flightcore.frames.ned_to_world``.
 As in ArduPilot, a global-frame location of lat = lon = 0 means "the vehicle's current horizontal position";
 for NAV_LAND a location of (0, 0) in any frame means "land where you are".

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavwp
 
-from flightcore.helix import Helix
 from flightcore.frames import EARTH_RADIUS_M
+from flightcore.helix import Helix
 from flightcore.missionfile import MissionError, load_mission, parse_mission
 
 SHIPPED = ("five_stage.waypoints", "circle.waypoints")
