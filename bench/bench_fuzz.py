@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 from mavwatch import LOOPBACK, MavListener  # noqa: E402
 from procnet import udp_sockets  # noqa: E402
 
-from companion.daemon import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP  # noqa: E402
+from companion.session import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP  # noqa: E402
 from flightcore.missionfile import load_mission  # noqa: E402
 from labtools.fuzz import FuzzConfig, FuzzStream, Receiver, counts_line, mavlink  # noqa: E402
 from mission.fly import free_udp_port, read_truth, stage_visits, stop_process  # noqa: E402

@@ -20,19 +20,13 @@ import sys  # noqa: E402
 from dataclasses import replace  # noqa: E402
 from types import FrameType  # noqa: E402
 
-from companion.daemon import (  # noqa: E402
-    DEFAULT_ENDPOINT,
-    DEFAULT_HANDOVER_M,
-    EXIT_USAGE,
-    CompanionDaemon,
-    DaemonOptions,
-    JsonlLog,
-    build_plan,
-    config_for_scenario,
-)
+from companion.daemon import CompanionDaemon  # noqa: E402
 from companion.failsafe import FailsafeParams  # noqa: E402
+from companion.flight_state import EXIT_USAGE  # noqa: E402
+from companion.flightlog import JsonlLog  # noqa: E402
 from companion.mavlink_io import MavlinkLink  # noqa: E402
 from companion.pipeline import ESTIMATORS, LAWS  # noqa: E402
+from companion.plan import DEFAULT_ENDPOINT, DEFAULT_HANDOVER_M, DaemonOptions, build_plan, config_for_scenario  # noqa: E402
 from flightcore.config import ScenarioError  # noqa: E402
 from flightcore.missionfile import MissionError  # noqa: E402
 from flightcore.wire.endpoint import Endpoint, EndpointError  # noqa: E402

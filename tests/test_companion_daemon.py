@@ -24,18 +24,13 @@ import pytest
 from conftest import ROOT, free_udp_port
 
 from companion import mavlink_io as mio
-from companion.daemon import (
-    EXIT_ABORTED,
-    EXIT_LINK_LOST,
-    EXIT_OK,
-    EXIT_USAGE,
-    _handover_time,
-    config_for_scenario,
-)
 from companion.estimators import Estimate
 from companion.failsafe import DivergenceMonitor, FailsafeParams, LinkWatch, position_stale
+from companion.flight_state import EXIT_ABORTED, EXIT_LINK_LOST, EXIT_OK, EXIT_USAGE
 from companion.mavlink_io import mavlink
 from companion.model import NominalModel
+from companion.plan import config_for_scenario
+from companion.plan import handover_time as _handover_time
 from flightcore.frames import ned_to_world
 from flightcore.missionfile import load_mission
 from flightcore.records import Target

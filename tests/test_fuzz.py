@@ -26,8 +26,11 @@ from conftest import ROOT, free_udp_port
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion.daemon import CompanionDaemon, DaemonOptions, JsonlLog, Phase, build_plan
+from companion.daemon import CompanionDaemon
+from companion.flight_state import Phase
+from companion.flightlog import JsonlLog
 from companion.mavlink_io import MavlinkLink
+from companion.plan import DaemonOptions, build_plan
 from flightcore.wire.endpoint import Endpoint
 from labtools import fuzz
 from labtools.client import MASK_POS, MavClient

@@ -23,8 +23,11 @@ import numpy as np
 import pytest
 from conftest import ROOT, free_udp_port
 
-from companion.daemon import EXIT_LINK_LOST, EXIT_OK, JsonlLog, LatencyStats, PreviousRun, _scan_log
 from companion.failsafe import Takeover, takeover
+from companion.flight_state import EXIT_LINK_LOST, EXIT_OK
+from companion.flightlog import JsonlLog, PreviousRun
+from companion.flightlog import scan_log as _scan_log
+from companion.stats import LatencyStats
 from mission.fly import child_env
 
 MISSION = """QGC WPL 110

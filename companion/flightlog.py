@@ -1,0 +1,258 @@
+"""The companion's JSONL log: typed records, one whole line per ``os.write``.
+
+Each record type is a frozen dataclass whose ``as_dict`` gives the exact JSON object written (key order
+included): ``mission/fly.py`` and ``bench/`` read these files, so the keys and values are a contract. Floats of
+the ``event`` and ``frame`` records are rounded to ``LOG_DIGITS`` here, not by the callers.
+
+A log that ends without an ``end`` record belongs to a companion that was killed: ``JsonlLog`` continues it
+(after cutting any partial last line) and ``previous`` describes it; any other existing log is replaced.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+LOG_DIGITS = 6
+FRAME_PREFIX = b'{"type": "frame"'
+"""How every frame line starts (``type`` is the first key): the scan skips decoding them."""
+
+
+def rounded(v: float) -> float:
+    """A logged float: ``LOG_DIGITS`` decimals (non-finite values as they are)."""
+    return round(v, LOG_DIGITS) if math.isfinite(v) else v
+
+
+@dataclass(frozen=True)
+class LogRecord:
+    """A log line: ``{"type": TYPE, <fields in declaration order>}``."""
+
+    TYPE: ClassVar[str] = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"type": self.TYPE, **self.__dict__}
+
+
+@dataclass(frozen=True)
+class StartRecord(LogRecord):
+    """What this run flies: the plan, the model and failsafe parameters, the interrupted run it continues."""
+
+    TYPE: ClassVar[str] = "start"
+    mission: str
+    source: str
+    attenuation: str
+    estimator: str
+    config: str
+    sensors: str | None
+    endpoint: str
+    rate_hz: float
+    land_time_s: float
+    handover_s: float
+    takeoff_alt_m: float
+    climb_speed_m_s: float
+    model: dict[str, Any]
+    failsafe: dict[str, Any]
+    stages: Sequence[str]
+    continues: dict[str, Any] | None
+
+
+@dataclass(frozen=True)
+class EventRecord(LogRecord):
+    """Something the companion did or noticed, at frame ``ms`` (mission time ``t``)."""
+
+    TYPE: ClassVar[str] = "event"
+    ms: int | None
+    t: float
+    level: str
+    text: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"type": self.TYPE, "ms": self.ms, "t": rounded(self.t), "level": self.level, "text": self.text}
+
+
+@dataclass(frozen=True)
+class ErrorRecord(LogRecord):
+    """An internal error's traceback (an ``event`` without mission time)."""
+
+    TYPE: ClassVar[str] = "event"
+    ms: int | None
+    level: str
+    text: str
+
+
+@dataclass(frozen=True)
+class AutopilotRecord(LogRecord):
+    """One STATUSTEXT of the autopilot."""
+
+    TYPE: ClassVar[str] = "autopilot"
+    ms: int | None
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True)
+class FlightRecord(LogRecord):
+    """Mission time zero and the take-off frames (autopilot boot ms); ``adopted`` only after a take-over."""
+
+    TYPE: ClassVar[str] = "flight"
+    mission_t0_ms: int
+    takeoff_ms: int
+    takeoff_cmd_ms: int | None
+    first_frame_ms: int
+    thrust_max_n: float
+    lockstep: bool
+    wall_s: float
+    adopted: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        d = super().as_dict()
+        if self.adopted is None:
+            del d["adopted"]
+        return d
+
+
+@dataclass(frozen=True)
+class FrameRecord(LogRecord):
+    """One frame flown: the measured height, the estimate, the law's correction and what was sent."""
+
+    TYPE: ClassVar[str] = "frame"
+    ms: int
+    t: float
+    phase: str
+    stage: str
+    law: str
+    z: float
+    zp_hat: float
+    vzp_hat: float
+    gust_hat: float
+    nis: float
+    d_est: float
+    corr: float
+    sent: str
+    tgt: Sequence[float] | None
+    """Position, velocity and acceleration of the pipeline's target (world frame), or None."""
+
+    def as_dict(self) -> dict[str, Any]:
+        r = rounded
+        return {
+            "type": self.TYPE, "ms": self.ms, "t": r(self.t), "phase": self.phase, "stage": self.stage,
+            "law": self.law, "z": r(self.z), "zp_hat": r(self.zp_hat), "vzp_hat": r(self.vzp_hat),
+            "gust_hat": r(self.gust_hat), "nis": r(self.nis), "d_est": r(self.d_est), "corr": r(self.corr),
+            "sent": self.sent, "tgt": None if self.tgt is None else [r(v) for v in self.tgt],
+        }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class EndRecord(LogRecord):
+    """How the run ended, with the link and failsafe counters and the latency summary."""
+
+    TYPE: ClassVar[str] = "end"
+    exit_code: int | None
+    phase: str
+    frames: int
+    targets_sent: int
+    non_finite_targets: int
+    bad_datagrams: int
+    rx_datagrams: int
+    rx_messages: int
+    foreign_messages: int
+    spoofed_messages: int
+    non_finite_samples: int
+    latency_us: dict[str, float]
+    diverged: str | None
+    last_frame_ms: int | None
+    wall_s: float
+    cpu_s: float
+
+
+@dataclass(frozen=True)
+class PreviousRun:
+    """What an interrupted log (no ``end`` record: the companion was killed) says about its flight."""
+
+    records: int
+    source: str | None
+    """The mission file of its last ``start`` record."""
+    mission_t0_ms: int | None
+    """Mission time zero (autopilot boot ms) of its last ``flight`` record after that start."""
+    last_frame_ms: int | None
+    """The latest frame it logged (autopilot boot ms)."""
+
+
+def scan_log(data: bytes) -> tuple[int, PreviousRun | None]:
+    """The length of the whole-line prefix of a log, and its ``PreviousRun`` if it was interrupted.
+
+    Only the start, flight and end records and the last frame are decoded (a long flight logs ~45 kB/s)."""
+    whole = data.rfind(b"\n") + 1
+    records = 0
+    last_type: str | None = None
+    source: str | None = None
+    t0: int | None = None
+    last_frame = b""
+    for line in data[:whole].splitlines():
+        if line.startswith(FRAME_PREFIX):
+            records += 1
+            last_type, last_frame = "frame", line
+            continue
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue  # never written by JsonlLog: skip it
+        if not isinstance(rec, dict):
+            continue
+        records += 1
+        last_type = rec.get("type")
+        if last_type == "start":
+            source, t0 = rec.get("source"), None
+        elif last_type == "flight" and isinstance(rec.get("mission_t0_ms"), int):
+            t0 = rec["mission_t0_ms"]
+    if records == 0 or last_type == "end":
+        return whole, None
+    last_ms = None
+    if last_frame:
+        try:
+            ms = json.loads(last_frame).get("ms")
+            last_ms = ms if isinstance(ms, int) else None
+        except ValueError:
+            last_ms = None
+    return whole, PreviousRun(records, source, t0, last_ms)
+
+
+class JsonlLog:
+    """The companion log: one JSON object per line, each written with a single ``write`` of the whole line
+    (unbuffered: a kill at any moment leaves whole lines only)."""
+
+    def __init__(self, path: str | None) -> None:
+        self._fd = -1
+        self.previous: PreviousRun | None = None
+        if not path:
+            return
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        whole, prev = scan_log(p.read_bytes()) if p.is_file() else (0, None)
+        if prev is None:
+            self._fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            return
+        self.previous = prev
+        self._fd = os.open(p, os.O_WRONLY | os.O_APPEND)
+        os.ftruncate(self._fd, whole)
+
+    def write(self, rec: LogRecord | Mapping[str, Any]) -> None:
+        """Append one record (a typed record, or a plain mapping with a ``type`` key first)."""
+        if self._fd < 0:
+            return
+        obj = rec.as_dict() if isinstance(rec, LogRecord) else rec
+        line = (json.dumps(obj) + "\n").encode()
+        n = os.write(self._fd, line)
+        while n < len(line):  # a regular file short-writes only when the disk is full: keep the line whole
+            line = line[n:]
+            n = os.write(self._fd, line)
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1

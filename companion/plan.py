@@ -1,0 +1,110 @@
+"""Planning: what the command line resolves to before anything is connected.
+
+``build_plan`` loads and checks the mission, its reference trajectory and the companion config, so that a bad
+file is a usage error (exit 2) and nothing is flown. Nothing here touches the link.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+from companion.failsafe import FailsafeParams
+from companion.model import CompanionConfig, load_config
+from companion.pipeline import make_law
+from flightcore.missionfile import Mission, load_mission
+from flightcore.trajectory import MinJerkLine, Trajectory
+from flightcore.wire.protocol import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID
+
+DEFAULT_ENDPOINT = "udpin:0.0.0.0:14540"
+DEFAULT_RATE_HZ = {"ideal": 100.0, "realistic": 50.0}
+"""Telemetry rate of each sensor profile: the streams must come once per autopilot telemetry frame."""
+FALLBACK_RATE_HZ = 50.0
+DEFAULT_HANDOVER_M = 0.0
+HANDOVER_SEARCH_STEPS = 60
+
+
+@dataclass(frozen=True)
+class DaemonOptions:
+    """Everything the command line sets (``python -m companion --help``)."""
+
+    endpoint: str = DEFAULT_ENDPOINT
+    mission: str = "five_stage.waypoints"
+    attenuation: str = "improved"
+    estimator: str | None = None
+    config: str = "default"
+    sensors: str | None = "ideal"
+    rate_hz: float | None = None
+    model_mass_scale: float = 1.0
+    model_stiffness_scale: float = 1.0
+    log_path: str | None = None
+    quiet: bool = False
+    exit_on_link_loss: bool = False
+    takeoff_handover_m: float = DEFAULT_HANDOVER_M
+    system_id: int = COMPANION_SYSTEM_ID
+    component_id: int = COMPANION_COMPONENT_ID
+    failsafe: FailsafeParams = field(default_factory=FailsafeParams)
+
+
+def config_for_scenario(scenario: str) -> str:
+    """The companion config named like a scenario (``case1``), else ``default`` (as ``mission simulate``)."""
+    name = Path(scenario).name.removesuffix(".toml")
+    return name if resources.files("companion.configs").joinpath(f"{name}.toml").is_file() else "default"
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """What the options resolve to before anything is connected (a bad mission or config fails here)."""
+
+    mission: Mission
+    reference: Trajectory
+    config: CompanionConfig
+    rate_hz: float
+    takeoff_alt_m: float
+    climb_speed_m_s: float
+    land_time_s: float
+    handover_s: float
+
+
+def handover_time(ref: Trajectory, rise_m: float) -> float:
+    """First time (s) the reference is ``rise_m`` above its start (bisection on the monotonic take-off climb)."""
+    if rise_m <= 0.0:
+        return 0.0
+    seg = ref.segments[0]
+    z0 = ref.start_pos_m[2]
+    lo, hi = ref.t_start_s, seg.t0_s + seg.duration_s
+    if ref.sample(hi).pos[2] - z0 < rise_m:
+        return hi
+    for _ in range(HANDOVER_SEARCH_STEPS):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ref.sample(mid).pos[2] - z0 < rise_m else (lo, mid)
+    return hi
+
+
+def build_plan(opts: DaemonOptions) -> FlightPlan:
+    """Load and check the mission and the companion config (raises MissionError / ScenarioError / ValueError)."""
+    mission = load_mission(opts.mission)
+    ref = mission.to_trajectory()
+    cfg = load_config(opts.config, sensors=opts.sensors)
+    if opts.model_mass_scale != 1.0 or opts.model_stiffness_scale != 1.0:
+        cfg = replace(cfg, model=cfg.model.scaled(opts.model_mass_scale, opts.model_stiffness_scale))
+    make_law(opts.attenuation, cfg, ref)  # an unknown law fails now
+    seg = ref.segments[0]
+    if not isinstance(seg, MinJerkLine) or seg.end_pos_m[2] <= seg.start_pos_m[2]:
+        raise ValueError(f"{mission.source}: the trajectory does not start with a take-off climb")
+    land = mission.land_time_s()
+    rate = opts.rate_hz or DEFAULT_RATE_HZ.get(opts.sensors or "", FALLBACK_RATE_HZ)
+    if not (math.isfinite(rate) and rate > 0.0):
+        raise ValueError(f"telemetry rate must be > 0 Hz, got {rate}")
+    return FlightPlan(
+        mission=mission,
+        reference=ref,
+        config=cfg,
+        rate_hz=rate,
+        takeoff_alt_m=seg.end_pos_m[2],
+        climb_speed_m_s=seg.peak_speed_m_s,
+        land_time_s=land if land is not None else ref.t_end_s,
+        handover_s=handover_time(ref, opts.takeoff_handover_m),
+    )

@@ -1,0 +1,199 @@
+"""The autopilot session: who the autopilot is, how to talk to it, and what to put back when we leave.
+
+Trust and addressing: the autopilot is the system/component of the first autopilot HEARTBEAT, at the address it
+came from. Messages with its ids from any other address are counted (``spoofed_messages``) and ignored; the
+address only changes while the link is lost (an autopilot restarted on another port). Messages of any other
+system are counted as ``foreign_messages``.
+
+Protocol: COMMAND_LONG -> COMMAND_ACK and PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE, each sent again after
+``REQUEST_TIMEOUT_S`` up to ``REQUEST_RETRIES`` times; whatever else arrives meanwhile is kept in ``backlog`` for
+the daemon. Parameters set for the flight are remembered and restored by ``restore_params``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from companion import mavlink_io as mio
+from companion.failsafe import FailsafeParams, LinkWatch
+from companion.mavlink_io import MavlinkLink, mavlink
+
+REQUEST_TIMEOUT_S = 1.0
+REQUEST_RETRIES = 3
+PARAM_THRUST_MAX = "MOT_THST_MAX_N"
+PARAM_SPEED_UP = "WPNAV_SPEED_UP"
+PARAM_GUID_TIMEOUT = "GUID_TIMEOUT"
+PARAM_FS_LAND = "PLD_FS_GUID_TIME"
+PARAM_TOL = 1e-6
+SPEED_TOL_CM_S = 1e-3
+NOT_AUTOPILOTS = frozenset({mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER})
+
+Note = Callable[[str, str], None]
+"""Log an event: (text, level)."""
+
+
+class AutopilotSession:
+    """The trusted autopilot on ``link``: its ids and address, requests to it, parameters to restore.
+
+    ``following`` says whether the autopilot's address may move (the link is lost); ``stopping`` whether a
+    request should give up (a signal came); ``note`` logs an event."""
+
+    def __init__(
+        self,
+        link: MavlinkLink,
+        fs: FailsafeParams,
+        ids: tuple[int, int],
+        clock: Callable[[], float],
+        following: Callable[[], bool],
+        stopping: Callable[[], bool],
+        note: Note,
+    ) -> None:
+        self.link = link
+        self.ids = ids
+        """Our own system and component ids."""
+        self.clock = clock
+        self.following = following
+        self.stopping = stopping
+        self.note = note
+        self.watch = LinkWatch(fs)
+        self.ap: tuple[int, int] | None = None
+        self.ap_addr: tuple[str, int] | None = None
+        """Where the autopilot's first HEARTBEAT came from: its messages from anywhere else are spoofed (the
+        address changes only while the link is lost, to the address of the heartbeat that ends the loss)."""
+        self.foreign_messages = 0
+        self.spoofed_messages = 0
+        self.backlog: list[Any] = []
+        """Messages received while a request waited, for the daemon to handle next."""
+        self.speed_up_orig: float | None = None
+        self.speed_up_set = False
+        self.param_orig: dict[str, float] = {}
+        """Autopilot parameters set for the flight, with the values to restore after it."""
+
+    # ------------------------------------------------------------------ trust
+    def receive(self, timeout_s: float) -> list[Any]:
+        """Poll the link; heartbeat bookkeeping happens on arrival (also while a request waits)."""
+        msgs = self.link.poll(timeout_s)
+        for m in msgs:
+            if m.get_type() != "HEARTBEAT":
+                continue
+            ids = (m.get_srcSystem(), m.get_srcComponent())
+            addr = getattr(m, "rx_addr", None)
+            if self.ap is None and m.type not in NOT_AUTOPILOTS and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+                self.ap, self.ap_addr = ids, addr
+            if self.ap != ids:
+                continue
+            if addr != self.ap_addr:
+                if not self.following():
+                    continue  # spoofed (counted when screened)
+                self.note(f"autopilot heartbeat from {addr} (was {self.ap_addr}): following it", "warning")
+                self.ap_addr = addr
+            self.watch.heartbeat(self.clock())
+            if self.link.endpoint.kind == "udpin":
+                self.link.peer = addr
+        return msgs
+
+    def from_autopilot(self, m: Any) -> bool:
+        return (
+            self.ap is not None
+            and (m.get_srcSystem(), m.get_srcComponent()) == self.ap
+            and getattr(m, "rx_addr", None) == self.ap_addr
+        )
+
+    def screen(self, m: Any) -> bool:
+        """Whether ``m`` is the trusted autopilot's; anything else is counted (once there is an autopilot)."""
+        if self.from_autopilot(m):
+            return True
+        if self.ap is None:
+            return False  # nobody to compare with yet
+        if (m.get_srcSystem(), m.get_srcComponent()) == self.ap:
+            self.spoofed_messages += 1
+        else:
+            self.foreign_messages += 1
+        return False
+
+    def target_ids(self) -> tuple[int, int]:
+        assert self.ap is not None
+        return self.ap
+
+    # ------------------------------------------------------------------ requests (synchronous)
+    def request(self, msg: Any, match: Callable[[Any], bool], timeout_s: float = REQUEST_TIMEOUT_S) -> Any | None:
+        """Send ``msg`` (again after each timeout) until a message satisfying ``match`` comes; others are kept."""
+        for _ in range(REQUEST_RETRIES):
+            self.link.send(msg)
+            deadline = self.clock() + timeout_s
+            while not self.stopping():
+                left = deadline - self.clock()
+                if left <= 0.0:
+                    break
+                msgs = self.receive(left)
+                for i, m in enumerate(msgs):
+                    if self.from_autopilot(m) and match(m):
+                        self.backlog.extend(msgs[i + 1 :])
+                        return m
+                    self.backlog.append(m)
+        return None
+
+    def command(self, cmd: int, *params: float) -> int | None:
+        """COMMAND_LONG to the autopilot; its MAV_RESULT (None: no COMMAND_ACK)."""
+        ack = self.request(
+            mio.command_long(*self.target_ids(), cmd, *params),
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and self._for_us(m),
+        )
+        return None if ack is None else int(ack.result)
+
+    def _for_us(self, m: Any) -> bool:
+        """A reply addressed to us (or to nobody in particular): not the ACK of someone else's command."""
+        system, component = getattr(m, "target_system", 0), getattr(m, "target_component", 0)
+        return system in (0, self.ids[0]) and component in (0, self.ids[1])
+
+    def _param_request(self, msg: Any, name: str) -> float | None:
+        pv = self.request(msg, lambda m: m.get_type() == "PARAM_VALUE" and mio.param_name(m) == name)
+        return None if pv is None else float(pv.param_value)
+
+    def read_param(self, name: str) -> float | None:
+        return self._param_request(mio.param_request_read(*self.target_ids(), name), name)
+
+    def set_param(self, name: str, value: float) -> float | None:
+        return self._param_request(mio.param_set(*self.target_ids(), name, value), name)
+
+    # ------------------------------------------------------------------ parameters for the flight
+    def flight_param(self, name: str, value: float, why: str) -> None:
+        """Set an autopilot parameter for the flight (``value`` 0: leave it), remembering what to restore."""
+        if value <= 0.0:
+            return
+        orig = self.read_param(name)
+        if orig is None:
+            self.note(f"autopilot has no {name}: left as it is", "info")
+            return
+        if abs(orig - value) <= PARAM_TOL:
+            return
+        got = self.set_param(name, value)
+        if got is None or abs(got - value) > PARAM_TOL:
+            self.note(f"{name} {orig:g} -> {value:g} refused (now {got})", "warning")
+            return
+        self.param_orig.setdefault(name, orig)
+        self.note(f"{name} {orig:g} -> {value:g} {why}", "info")
+
+    def climb_speed(self, want_cm_s: float) -> None:
+        """WPNAV_SPEED_UP := the mission's climb speed for a take-off handover (restored after the flight)."""
+        if self.speed_up_orig is None or abs(self.speed_up_orig - want_cm_s) <= SPEED_TOL_CM_S:
+            return
+        got = self.set_param(PARAM_SPEED_UP, want_cm_s)
+        self.speed_up_set = got is not None
+        self.note(f"{PARAM_SPEED_UP} {self.speed_up_orig:g} -> {got} cm/s (the mission's climb speed)", "info")
+
+    def restore_params(self) -> None:
+        """Put back every autopilot parameter set for the flight."""
+        if self.speed_up_set and self.speed_up_orig is not None:
+            self.set_param(PARAM_SPEED_UP, self.speed_up_orig)
+            self.speed_up_set = False
+        for name, v in self.param_orig.items():
+            self.set_param(name, v)
+        self.param_orig.clear()
+
+    def thrust_max_n(self) -> float | None:
+        """MOT_THST_MAX_N if the autopilot has a usable one (ATTITUDE_TARGET.thrust x this = newtons)."""
+        v = self.read_param(PARAM_THRUST_MAX)
+        return v if v is not None and math.isfinite(v) and v > 0.0 else None
