@@ -1,5 +1,8 @@
 """The companion daemon: MAVLink in, ``CompanionPipeline`` in the middle, GUIDED targets out.
 
+Long module: it is the one place where the state machine's actions meet the link, the pipeline and the log
+(the mission frame, the take-off and take-over procedures); the concepts themselves live in the modules below.
+
 This module wires the parts of one flight (``docs/companion.md``):
 
 - ``companion.plan``: the options and the flight plan (mission, reference, config), checked before connecting;
@@ -26,7 +29,7 @@ from typing import IO, Any
 
 from companion import mavlink_io as mio
 from companion.console import Console, StatusLine
-from companion.failsafe import DivergenceMonitor, LinkWatch, Takeover, position_stale, takeover
+from companion.failsafe import DivergenceMonitor, Takeover, position_stale, takeover
 from companion.flight_state import (
     EXIT_ABORTED,
     EXIT_ERROR,
@@ -71,7 +74,7 @@ from companion.plan import (
     build_plan,
     config_for_scenario,
 )
-from companion.session import PARAM_FS_LAND, PARAM_GUID_TIMEOUT, PARAM_SPEED_UP, PARAM_THRUST_MAX, AutopilotSession
+from companion.session import AutopilotSession
 from companion.stats import LatencyStats
 from flightcore.records import Target
 from flightcore.units import CM_PER_M
@@ -91,23 +94,11 @@ LOCKSTEP_SPIN_S = 0.001
 """In lockstep the link polls this long before sleeping: the next frame comes within a few hundred µs."""
 GUIDED = mavlink.COPTER_MODE_GUIDED
 IN_AIR_STATES = frozenset({mavlink.MAV_LANDED_STATE_TAKEOFF, mavlink.MAV_LANDED_STATE_IN_AIR})
-STREAMS = (
-    mavlink.MAVLINK_MSG_ID_ATTITUDE,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
-)
-"""Requested in this order: SYSTEM_TIME last, so it closes each frame (the lockstep SITL forces that anyway)."""
-STATE_TYPES = frozenset({*mio.TELEMETRY_TYPES, "EXTENDED_SYS_STATE"})
-USED_FIELDS = {
-    "ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
-    "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
-    "HIGHRES_IMU": ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro"),
-    "ATTITUDE_TARGET": ("thrust",),
-}
-"""The telemetry fields the pipeline reads: a sample with any of them not finite is dropped (counted)."""
+
+
+def _session_attr(name: str) -> Any:
+    """A daemon attribute that is the session's ``name``."""
+    return property(lambda d: getattr(d.session, name), lambda d, v: setattr(d.session, name, v))
 
 
 class CompanionDaemon:
@@ -174,34 +165,12 @@ class CompanionDaemon:
         self._hb_sent_s = -math.inf
         self._stage_names = plan.reference.stage_names
 
-    # ------------------------------------------------------------------ the session's view
-    @property
-    def ap(self) -> tuple[int, int] | None:
-        return self.session.ap
-
-    @ap.setter
-    def ap(self, ids: tuple[int, int] | None) -> None:
-        self.session.ap = ids
-
-    @property
-    def ap_addr(self) -> tuple[str, int] | None:
-        return self.session.ap_addr
-
-    @ap_addr.setter
-    def ap_addr(self, addr: tuple[str, int] | None) -> None:
-        self.session.ap_addr = addr
-
-    @property
-    def watch(self) -> LinkWatch:
-        return self.session.watch
-
-    @property
-    def spoofed_messages(self) -> int:
-        return self.session.spoofed_messages
-
-    @property
-    def foreign_messages(self) -> int:
-        return self.session.foreign_messages
+    # the session's view, under the names tests and benches read (and set)
+    ap = _session_attr("ap")
+    ap_addr = _session_attr("ap_addr")
+    watch = _session_attr("watch")
+    spoofed_messages = _session_attr("spoofed_messages")
+    foreign_messages = _session_attr("foreign_messages")
 
     # ------------------------------------------------------------------ log and console
     def event(self, text: str, level: str = "info", statustext: int | None = None) -> None:
@@ -295,8 +264,8 @@ class CompanionDaemon:
         if not self.session.screen(m):
             return
         t = m.get_type()
-        if t in STATE_TYPES:
-            if not all(math.isfinite(getattr(m, f)) for f in USED_FIELDS.get(t, ())):
+        if t in mio.STATE_TYPES:
+            if not mio.sample_is_finite(m):
                 self.non_finite_samples += 1
                 return
             if t == "LOCAL_POSITION_NED":
@@ -407,28 +376,10 @@ class CompanionDaemon:
 
     def _setup(self, hb: Any) -> None:
         """Thrust normalisation, the take-off speed (for a handover), the flight's parameters and the streams."""
-        s = self.session
         self.event(f"autopilot {hb.get_srcSystem()}/{hb.get_srcComponent()} found (type {hb.type})")
         self._send_heartbeat(self.clock())
-        v = s.thrust_max_n()
-        if v is not None:
-            self.thrust_max_n = v
-            self.event(f"{PARAM_THRUST_MAX} = {v:g} N")
-        else:
-            self.event(
-                f"no {PARAM_THRUST_MAX} from the autopilot: thrust normalised by the config's "
-                f"thrust_max_n = {self.thrust_max_n:g} N",
-                "warning",
-            )
-        if self.plan.handover_s > 0.0:
-            s.speed_up_orig = s.read_param(PARAM_SPEED_UP)
-        s.flight_param(PARAM_GUID_TIMEOUT, self.fs.guid_timeout_s, "s: a dead companion's last target stops soon")
-        s.flight_param(PARAM_FS_LAND, self.fs.autopilot_land_s, "s without targets: the autopilot lands")
-        for mid in STREAMS:
-            r = s.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, mio.message_interval_us(self.plan.rate_hz))
-            if r != mavlink.MAV_RESULT_ACCEPTED:
-                name = mavlink.mavlink_map[mid].msgname
-                self.event(f"stream {name} at {self.plan.rate_hz:g} Hz refused (result {r})", "warning")
+        self.thrust_max_n = self.session.prepare(self.plan.rate_hz, self.plan.handover_s > 0.0, self.fs,
+                                                 self.thrust_max_n)
         self._step(SetupDone())
         self.sync_since_s = self.clock()
 
@@ -455,20 +406,10 @@ class CompanionDaemon:
         plan, s = self.plan, self.session
         if plan.handover_s > 0.0:
             s.climb_speed(plan.climb_speed_m_s * CM_PER_M)
-        steps = (
-            ("GUIDED", mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)),
-            ("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)),
-            ("take-off", mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, plan.takeoff_alt_m)),
-        )
-        for name, cmd, params in steps:
-            r = s.command(cmd, *params)
-            if r != mavlink.MAV_RESULT_ACCEPTED and cmd == mavlink.MAV_CMD_NAV_TAKEOFF and self._taking_off():
-                # our first take-off was accepted but its ACK lost: the resent one is refused as "already flying"
-                self.event(f"take-off answered {r}, but the vehicle is taking off: its first ACK was lost", "warning")
-                r = mavlink.MAV_RESULT_ACCEPTED
-            if r != mavlink.MAV_RESULT_ACCEPTED:
-                self._step(TakeoffAnswered(name, r), ms)
-                return
+        refused, r = s.take_off(plan.takeoff_alt_m, self._taking_off)
+        if refused is not None:
+            self._step(TakeoffAnswered(refused, r), ms)
+            return
         # the take-off deadline runs from the frame the take-off was accepted on: frames queued while lost
         # commands were retried are older than that
         queued = [int(m.time_boot_ms) for m in s.backlog if m.get_type() == "SYSTEM_TIME"]
@@ -477,12 +418,7 @@ class CompanionDaemon:
 
     def _previous_clock(self, ms: int) -> int | None:
         """Mission time zero from an interrupted log of this mission, if this frame is later than its last."""
-        prev = self.previous
-        if prev is None or prev.mission_t0_ms is None or prev.source != self.plan.mission.source:
-            return None
-        if prev.last_frame_ms is None or ms < prev.last_frame_ms or ms < prev.mission_t0_ms:
-            return None  # another autopilot boot
-        return prev.mission_t0_ms
+        return None if self.previous is None else self.previous.mission_clock(self.plan.mission.source, ms)
 
     def _taking_off(self) -> bool:
         """Whether the latest EXTENDED_SYS_STATE (handled or still queued) says the vehicle is taking off or up."""
@@ -582,11 +518,7 @@ class CompanionDaemon:
         self.event(f"{why}: correction off, holding position {self.hold_pos}", "warning", mavlink.MAV_SEVERITY_WARNING)
 
     def _land(self, ms: int) -> None:
-        s = self.session
-        r = s.command(mavlink.MAV_CMD_NAV_LAND)
-        if r != mavlink.MAV_RESULT_ACCEPTED:
-            r = s.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                          mavlink.COPTER_MODE_LAND)
+        r = self.session.land()
         self.phase = Phase.LANDING
         self.event(f"mission land time {self.plan.land_time_s:g} s: LAND ({r})")
         self._answer(ms)

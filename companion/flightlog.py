@@ -182,6 +182,15 @@ class PreviousRun:
     last_frame_ms: int | None
     """The latest frame it logged (autopilot boot ms)."""
 
+    def mission_clock(self, source: str, frame_ms: int) -> int | None:
+        """Its mission time zero, if it flew ``source`` and ``frame_ms`` is later than its last frame (else the
+        autopilot has rebooted since, or it is another mission: None)."""
+        if self.mission_t0_ms is None or self.source != source:
+            return None
+        if self.last_frame_ms is None or frame_ms < self.last_frame_ms or frame_ms < self.mission_t0_ms:
+            return None  # another autopilot boot
+        return self.mission_t0_ms
+
 
 def scan_log(data: bytes) -> tuple[int, PreviousRun | None]:
     """The length of the whole-line prefix of a log, and its ``PreviousRun`` if it was interrupted.

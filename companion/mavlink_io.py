@@ -43,6 +43,20 @@ SIGNING_LINK_ID = 0
 
 TELEMETRY_TYPES = ("ATTITUDE", "LOCAL_POSITION_NED", "HIGHRES_IMU", "ATTITUDE_TARGET")
 """The four streams a ``Telemetry`` frame is built from."""
+STATE_TYPES = frozenset({*TELEMETRY_TYPES, "EXTENDED_SYS_STATE"})
+"""The messages whose latest sample the daemon keeps."""
+USED_FIELDS = {
+    "ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+    "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
+    "HIGHRES_IMU": ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro"),
+    "ATTITUDE_TARGET": ("thrust",),
+}
+"""The telemetry fields the pipeline reads: a sample with any of them not finite is dropped (counted)."""
+
+
+def sample_is_finite(msg: Any) -> bool:
+    """Whether every field the pipeline reads from this message is finite."""
+    return all(math.isfinite(getattr(msg, f)) for f in USED_FIELDS.get(msg.get_type(), ()))
 
 
 

@@ -29,6 +29,16 @@ PARAM_FS_LAND = "PLD_FS_GUID_TIME"
 PARAM_TOL = 1e-6
 SPEED_TOL_CM_S = 1e-3
 NOT_AUTOPILOTS = frozenset({mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER})
+STREAMS = (
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+)
+"""Requested in this order: SYSTEM_TIME last, so it closes each frame (the lockstep SITL forces that anyway)."""
+GUIDED = mavlink.COPTER_MODE_GUIDED
 
 Note = Callable[[str, str], None]
 """Log an event: (text, level)."""
@@ -193,7 +203,52 @@ class AutopilotSession:
             self.set_param(name, v)
         self.param_orig.clear()
 
-    def thrust_max_n(self) -> float | None:
-        """MOT_THST_MAX_N if the autopilot has a usable one (ATTITUDE_TARGET.thrust x this = newtons)."""
+    # ------------------------------------------------------------------ the flight's commands
+    def prepare(self, rate_hz: float, handover: bool, fs: FailsafeParams, thrust_max_n: float) -> float:
+        """Setup: the thrust normalisation (returned: MOT_THST_MAX_N, else ``thrust_max_n``), WPNAV_SPEED_UP for
+        a handover, the flight's failsafe parameters and the telemetry streams at ``rate_hz``."""
         v = self.read_param(PARAM_THRUST_MAX)
-        return v if v is not None and math.isfinite(v) and v > 0.0 else None
+        if v is not None and math.isfinite(v) and v > 0.0:
+            thrust_max_n = v
+            self.note(f"{PARAM_THRUST_MAX} = {v:g} N", "info")
+        else:
+            self.note(f"no {PARAM_THRUST_MAX} from the autopilot: thrust normalised by the config's "
+                      f"thrust_max_n = {thrust_max_n:g} N", "warning")
+        if handover:
+            self.speed_up_orig = self.read_param(PARAM_SPEED_UP)
+        self.flight_param(PARAM_GUID_TIMEOUT, fs.guid_timeout_s, "s: a dead companion's last target stops soon")
+        self.flight_param(PARAM_FS_LAND, fs.autopilot_land_s, "s without targets: the autopilot lands")
+        for mid in STREAMS:
+            r = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, mio.message_interval_us(rate_hz))
+            if r != mavlink.MAV_RESULT_ACCEPTED:
+                name = mavlink.mavlink_map[mid].msgname
+                self.note(f"stream {name} at {rate_hz:g} Hz refused (result {r})", "warning")
+        return thrust_max_n
+
+    def take_off(self, alt_m: float, taking_off: Callable[[], bool]) -> tuple[str | None, int | None]:
+        """GUIDED, arm, take-off to ``alt_m``: the first step refused and its result, or (None, ACCEPTED).
+
+        ``taking_off`` says whether the vehicle is already climbing: a take-off whose first ACK was lost is
+        refused when sent again, and counts as accepted."""
+        steps = (
+            ("GUIDED", mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)),
+            ("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)),
+            ("take-off", mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m)),
+        )
+        r: int | None = mavlink.MAV_RESULT_ACCEPTED
+        for name, cmd, params in steps:
+            r = self.command(cmd, *params)
+            if r != mavlink.MAV_RESULT_ACCEPTED and cmd == mavlink.MAV_CMD_NAV_TAKEOFF and taking_off():
+                self.note(f"take-off answered {r}, but the vehicle is taking off: its first ACK was lost", "warning")
+                r = mavlink.MAV_RESULT_ACCEPTED
+            if r != mavlink.MAV_RESULT_ACCEPTED:
+                return name, r
+        return None, r
+
+    def land(self) -> int | None:
+        """MAV_CMD_NAV_LAND, else mode LAND; the last result."""
+        r = self.command(mavlink.MAV_CMD_NAV_LAND)
+        if r != mavlink.MAV_RESULT_ACCEPTED:
+            r = self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                             mavlink.COPTER_MODE_LAND)
+        return r
