@@ -16,6 +16,13 @@ import pytest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 STOP_TIMEOUT_S = 10.0
+SHORT_MISSION = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t-22.0\t-47.9\t0.0\t1
+1\t0\t1\t22\t0\t0\t0\t0\t0\t0\t-3\t1
+2\t0\t1\t16\t2\t0\t0\t0\t0\t0\t-3\t1
+3\t0\t1\t21\t0\t0\t0\t0\t0\t0\t0\t1
+"""
+"""Take off to 3 m, hold 2 s, land."""
 
 
 def free_udp_port() -> int:

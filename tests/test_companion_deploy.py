@@ -20,7 +20,7 @@ import sysconfig
 import tomllib
 from pathlib import Path
 
-from conftest import ROOT, free_udp_port
+from conftest import ROOT, SHORT_MISSION, free_udp_port
 
 from mission.fly import child_env, stop_process
 
@@ -28,13 +28,6 @@ DIST = ROOT / "deploy" / "companion"
 BUILD_TIMEOUT_S = 60.0
 FLIGHT_TIMEOUT_S = 180.0
 """Dead-man only: the flight below takes a few seconds of lockstep."""
-MISSION = """QGC WPL 110
-0\t1\t0\t16\t0\t0\t0\t0\t-22.0\t-47.9\t0.0\t1
-1\t0\t1\t22\t0\t0\t0\t0\t0\t0\t-3\t1
-2\t0\t1\t16\t2\t0\t0\t0\t0\t0\t-3\t1
-3\t0\t1\t21\t0\t0\t0\t0\t0\t0\t0\t1
-"""
-"""Take off to 3 m, hold 2 s, land."""
 
 
 def _copy_declared(target: Path) -> None:
@@ -97,7 +90,7 @@ def test_deployed_companion_has_no_simulator_and_flies(tmp_path: Path) -> None:
     assert r.returncode != 0 and "ModuleNotFoundError: No module named 'sitl'" in r.stderr
 
     mission = tmp_path / "short.waypoints"
-    mission.write_text(MISSION)
+    mission.write_text(SHORT_MISSION)
     log = tmp_path / "companion.jsonl"
     port = free_udp_port()
     sitl_args = ["--lockstep", "--scenario", "case1", "--out", f"udpout:127.0.0.1:{port}"]

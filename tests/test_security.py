@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import ROOT, free_udp_port
+from conftest import ROOT, SHORT_MISSION, free_udp_port
 
 from flightcore.wire import mavlink as M
 from flightcore.wire.framing import PayloadPacker
@@ -40,12 +40,6 @@ ACCEPTED = M.MAV_RESULT_ACCEPTED
 ALT_M = 5.0
 NO_ACK_S = 0.3
 """How long a rogue waits for a COMMAND_ACK that must not come (wall)."""
-SHORT_MISSION = """QGC WPL 110
-0\t1\t0\t16\t0\t0\t0\t0\t-22.0\t-47.9\t0.0\t1
-1\t0\t1\t22\t0\t0\t0\t0\t0\t0\t-3\t1
-2\t0\t1\t16\t2\t0\t0\t0\t0\t0\t-3\t1
-3\t0\t1\t21\t0\t0\t0\t0\t0\t0\t0\t1
-"""
 """Take off to 3 m, hold 2 s, land."""
 FLIGHT_TIMEOUT_S = 60.0
 
