@@ -1,23 +1,18 @@
 """The companion deploys without the simulator: ``deploy/companion`` installs ``companion`` + ``flightcore`` only,
 and that install flies a mission against the real SITL.
 
-The distribution is installed with the venv's pip (``--no-deps --no-build-isolation --target``). A venv without
-the ``wheel`` package cannot build it without isolation (setuptools < 70.1 has no ``bdist_wheel`` of its own) and
-an isolated build may need the network, so then exactly the files the distribution declares (its
-``packages.find`` and ``package-data``) are copied instead. The deployed companion runs under ``python -S -E``
-with ``sys.path`` = [the install, the venv's site-packages]: the full project's editable finder is not active, so
-``import sitl`` must fail there.
+The distribution is installed with the venv's pip (``--no-deps --no-build-isolation --no-index --target``; the
+test extra brings setuptools >= 70.1, which builds wheels without the network). The deployed companion runs
+under ``python -S -E`` with ``sys.path`` = [the install, the venv's site-packages]: the full project's editable
+finder is not active, so ``import sitl`` must fail there.
 """
 
 from __future__ import annotations
 
-import fnmatch
 import json
-import shutil
 import subprocess
 import sys
 import sysconfig
-import tomllib
 from pathlib import Path
 
 from conftest import ROOT, SHORT_MISSION, free_udp_port
@@ -30,39 +25,14 @@ FLIGHT_TIMEOUT_S = 180.0
 """Dead-man only: the flight below takes a few seconds of lockstep."""
 
 
-def _copy_declared(target: Path) -> None:
-    """Copy the packages and package data ``deploy/companion/pyproject.toml`` declares (what its wheel holds)."""
-    st = tomllib.loads((DIST / "pyproject.toml").read_text())["tool"]["setuptools"]
-    src = (DIST / st["package-dir"][""]).resolve()
-    include = st["packages.find"]["include"] if "packages.find" in st else st["packages"]["find"]["include"]
-    data = st["package-data"]
-    for init in sorted(src.rglob("__init__.py")):
-        pkg_dir = init.parent
-        pkg = ".".join(pkg_dir.relative_to(src).parts)
-        if not any(fnmatch.fnmatch(pkg, pat) for pat in include):
-            continue
-        files = list(pkg_dir.glob("*.py"))
-        for pattern in data.get(pkg, []):
-            files += pkg_dir.glob(pattern)
-        for f in files:
-            (target / f.relative_to(src)).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(f, target / f.relative_to(src))
-
-
 def _install(target: Path) -> str:
-    """Install the distribution into ``target``; how it was done."""
+    """Install the distribution into ``target`` with the venv's pip and setuptools (no index: nothing is
+    downloaded); pip's output."""
     cmd = [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
            "--target", str(target), str(DIST)]  # fmt: skip
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
-        if r.returncode == 0:
-            return "pip"
-    except subprocess.TimeoutExpired:
-        pass
-    shutil.rmtree(target, ignore_errors=True)
-    target.mkdir()
-    _copy_declared(target)
-    return "copy"
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    return r.stdout
 
 
 def _deployed(target: Path, code: str, *args: str) -> list[str]:
