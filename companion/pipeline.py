@@ -9,9 +9,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from companion.estimators import Estimate, Estimator, PayloadKalman, ReducedOrderObserver
+from companion.estimators import Estimate, Estimator
+from companion.kalman import PayloadKalman
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
 from companion.model import CompanionConfig
+from companion.observer import ReducedOrderObserver
 from flightcore.records import Target, Telemetry
 
 LAWS = ("off", "paper", "improved")

@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from companion.estimators import PayloadKalman, ReducedOrderObserver, observer_gain
+from companion.kalman import PayloadKalman
 from companion.laws import CorrectionLimiter, PaperLaw
 from companion.model import LawParams, load_config
+from companion.observer import ReducedOrderObserver, observer_gain
 from companion.pipeline import CompanionPipeline
 from flightcore.missionfile import load_mission
 from flightcore.trajectory import RefSample
@@ -60,9 +61,9 @@ def test_two_filters_hand_over_in_and_out_of_the_gust(case1_runs) -> None:
 
 def test_one_filter_without_a_calm_intensity() -> None:
     cfg = load_config("case1", sensors="ideal")
-    assert len(PayloadKalman(cfg.model, cfg.kalman).kfs) == 2
+    assert PayloadKalman(cfg.model, cfg.kalman).bank.size == 2
     single = PayloadKalman(cfg.model, load_config("case1", sensors="realistic").kalman)
-    assert len(single.kfs) == 1 and single.gust_weight == 1.0
+    assert single.bank.size == 1 and single.gust_weight == 1.0
 
 
 def test_paper_observer_is_exact_outside_the_gust_and_biased_inside(case1_runs) -> None:

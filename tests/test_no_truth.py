@@ -10,7 +10,8 @@ import typing
 from pathlib import Path
 
 import companion
-from companion.estimators import PayloadKalman, ReducedOrderObserver
+from companion.kalman import PayloadKalman
+from companion.observer import ReducedOrderObserver
 from companion.pipeline import CompanionPipeline
 from flightcore.records import Telemetry
 

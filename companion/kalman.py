@@ -1,0 +1,287 @@
+"""The payload Kalman filter: [z, vz, z_p, vz_p, F_gust] from position, velocity, IMU, attitude and thrust.
+
+``KalmanBank`` is the textbook filter on small dense arrays (predict; update in Joseph form, as filterpy's
+``KalmanFilter``), several filters of one model stepped in one set of NumPy calls. Measured on the 5-state,
+two-filter estimator: 29 us per frame against 50 us for two filterpy filters (NumPy's per-call overhead, not
+arithmetic, dominates 5x5 arrays), so filterpy is no longer used.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg
+
+from companion.estimators import DT_KEY_SCALE, MIN_DT_S, Estimate, finite_samples, known_inputs, vertical_inputs
+from companion.filters import GustGate, LowPass
+from companion.model import KalmanParams, NominalModel
+from flightcore.records import Telemetry
+
+GUST_FORCE_INIT_STD_N = 5.0
+
+
+class KalmanBank:
+    """``size`` linear Kalman filters sharing their model (F, B, H, R) but not their process noise Q, stepped
+    together: x' = F x + B u + w (cov Q_j), z = H x + v (cov R). ``x`` (size, n), ``P`` (size, n, n).
+
+    After ``update``: ``y`` (size, m) the innovations, ``SI`` (size, m, m) the inverses of their covariances.
+    The update is in Joseph form, as filterpy's ``KalmanFilter``.
+    """
+
+    __slots__ = ("x", "P", "y", "SI", "_eye")
+
+    def __init__(self, size: int, n: int) -> None:
+        self.x = np.zeros((size, n))
+        self.P = np.broadcast_to(np.eye(n), (size, n, n)).copy()
+        self.y = np.zeros((size, 0))
+        self.SI = np.zeros((size, 0, 0))
+        self._eye = np.eye(n)
+
+    @property
+    def size(self) -> int:
+        return self.x.shape[0]
+
+    def predict(self, F: np.ndarray, B: np.ndarray, u: np.ndarray, Q: np.ndarray) -> None:  # noqa: N803
+        self.x = self.x @ F.T + B @ u
+        self.P = (F @ self.P) @ F.T + Q
+
+    def update(self, z: np.ndarray, R: np.ndarray, H: np.ndarray) -> None:  # noqa: N803
+        self.y = z - self.x @ H.T
+        pht = self.P @ H.T
+        self.SI = np.linalg.inv(H @ pht + R)
+        k = pht @ self.SI
+        self.x = self.x + (k @ self.y[:, :, None])[:, :, 0]
+        i_kh = self._eye - k @ H
+        self.P = (i_kh @ self.P) @ np.swapaxes(i_kh, 1, 2) + (k @ R) @ np.swapaxes(k, 1, 2)
+
+
+def kalman_model(model: NominalModel, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous A, B and the net-force row H_N of x = [z, vz, z_p, vz_p, F_gust(, dF_gust/dt)].
+
+    The UAV's vertical motion is driven by the measured acceleration (inputs [a_z, 1, vz |vz|]), not by the
+    sampled thrust: between samples the thrust varies (the autopilot runs faster than the link) while the
+    IMU and the thrust sample together give the instantaneous net force on the UAV,
+    N = u - m (a_z + g) - k_u vz |vz| = f_s - F_gust, measured with row H_N (plus the preload k l_b).
+    F_gust is a random walk, a first-order Gauss-Markov process (gust_force_tau_s > 0) or a critically damped
+    second-order process (gust_force_omega_rad_s > 0, which adds its rate as a sixth state).
+    """
+    mp, k, c, lb, g = (
+        model.payload_mass_kg,
+        model.stiffness_n_m,
+        model.damping_n_s_m,
+        model.rest_length_m,
+        model.g_m_s2,
+    )
+    beta = model.drag_ratio
+    _, kd_p = model.drag_k
+    n = 6 if p.gust_force_omega_rad_s > 0.0 else 5
+    a = np.zeros((n, n))
+    a[0, 1] = 1.0
+    a[2, 3] = 1.0
+    a[3, :5] = [k / mp, c / mp, -k / mp, -c / mp, beta / mp]
+    if n == 6:
+        w = p.gust_force_omega_rad_s
+        a[4, 5] = 1.0
+        a[5, 4], a[5, 5] = -w * w, -2.0 * w
+    elif p.gust_force_tau_s > 0.0:
+        a[4, 4] = -1.0 / p.gust_force_tau_s
+    b = np.zeros((n, 3))
+    b[1] = [1.0, 0.0, 0.0]
+    b[3] = [0.0, -k * lb / mp - g, -kd_p / mp]
+    h_net = np.zeros(n)
+    h_net[:5] = [k, c, -k, -c, -1.0]
+    return a, b, h_net
+
+
+def _discretise(a: np.ndarray, b: np.ndarray, qc: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
+    """Exact ZOH discretisation (Phi, Gamma) and Van Loan's process-noise covariance Qd."""
+    n, nu = b.shape
+    m = np.zeros((n + nu, n + nu))
+    m[:n, :n], m[:n, n:] = a, b
+    e = scipy.linalg.expm(m * dt)
+    vl = np.zeros((2 * n, 2 * n))
+    vl[:n, :n], vl[:n, n:], vl[n:, n:] = -a, qc, a.T
+    ev = scipy.linalg.expm(vl * dt)
+    phi = ev[n:, n:].T
+    qd = phi @ ev[:n, n:]
+    return e[:n, :n], e[:n, n:], 0.5 * (qd + qd.T)
+
+
+class PayloadKalman:
+    """Kalman filter of the payload from position, velocity, IMU specific force, attitude and thrust.
+
+    With ``calm_gust_force_psd`` > 0 two such filters run on the same samples, differing only in the gust
+    force's intensity: a fast one (``gust_force_psd``) that follows a gust, and a calm one that, with little gust
+    power, reads a payload swinging at its spring frequency as the payload (the fast one cannot tell that swing
+    from a gust force at the same frequency). The estimate is the fast filter's in a gust and the calm one's in
+    calm air (``_blend``). The likelihood of the two does not tell them apart: in a gust the calm one explains
+    the data as well, with a worse payload estimate.
+    """
+
+    def __init__(self, model: NominalModel, params: KalmanParams, initial_zp_offset_m: float = 0.0) -> None:
+        self.model = model
+        self.p = params
+        self.A, self.B, self.H_net = kalman_model(model, params)
+        self.n = n = self.A.shape[0]
+        gust_psds = [params.gust_force_psd]
+        if params.calm_gust_force_psd > 0.0:
+            gust_psds.append(params.calm_gust_force_psd)
+        self.Qcs = []
+        for psd in gust_psds:
+            q = [0.0, params.uav_accel_psd, 0.0, params.payload_accel_psd, psd]
+            if n == 6:
+                q = [*q[:4], 0.0, psd]
+            self.Qcs.append(np.diag(q))
+        self.bank = KalmanBank(len(self.Qcs), n)
+        """Filter 0 is the fast (gust) one, filter 1 (if any) the calm one."""
+        self.gust_gate = GustGate(params.gust_detect_n, params.gust_release_s)
+        self.f_slow = LowPass(params.gust_washout_s)
+        self.gust_weight = 1.0
+        self._blend_t = -math.inf
+        self.restarts = 0
+        """Restarts on a jump in the samples' time of more than ``max_gap_s`` (a link gap, a reboot, garbage)."""
+        self._cache: dict[int, tuple[np.ndarray, ...]] = {}
+        self._e = np.eye(n)
+        self._t = -math.inf
+        self._u = known_inputs(0.0, 0.0)
+        self._seen = {"pos": -math.inf, "vel": -math.inf, "acc": -math.inf}
+        self._started = False
+        self._offset = initial_zp_offset_m
+        self.nis = 0.0
+        self.outliers = 0
+        self.late_samples = 0
+        self.rejected_samples = 0
+
+    def _mats(self, dt: float) -> tuple[np.ndarray, ...]:
+        """Phi, Gamma (shared) and the filters' stacked Qd for a sample interval (cached per microsecond)."""
+        key = round(dt * DT_KEY_SCALE)
+        cache = self._cache
+        mats = cache.get(key)
+        if mats is None:
+            if len(cache) > 4096:
+                cache.clear()
+            each = [_discretise(self.A, self.B, qc, key / DT_KEY_SCALE) for qc in self.Qcs]
+            mats = cache[key] = (each[0][0], each[0][1], np.stack([e[2] for e in each]))
+        return mats
+
+    def _start(self, tel: Telemetry) -> None:
+        m, p = self.model, self.p
+        z = tel.pos_m[2]
+        x0 = [z, tel.vel_m_s[2], z - m.rest_length_m - m.sag_m + self._offset, 0.0, 0.0, 0.0]
+        p0 = [
+            p.pos_std_m**2,
+            p.vel_std_m_s**2,
+            p.init_payload_std_m**2,
+            0.5**2,
+            GUST_FORCE_INIT_STD_N**2,
+            1.0,
+        ]
+        self.bank.x[:] = x0[: self.n]
+        self.bank.P[:] = np.diag(p0[: self.n])
+        self._t = min(tel.pos_t_s, tel.vel_t_s)
+        self._seen = {"pos": -math.inf, "vel": -math.inf, "acc": -math.inf}
+        self.gust_gate = GustGate(p.gust_detect_n, p.gust_release_s)
+        self.f_slow = LowPass(p.gust_washout_s)
+        self._blend_t = -math.inf
+        self._started = True
+
+    def _predict_to(self, t: float) -> None:
+        dt = t - self._t
+        if dt > MIN_DT_S:
+            phi, gam, qd = self._mats(dt)
+            self.bank.predict(phi, gam, self._u, qd)
+            self._t = t
+
+    def _update(self, y: np.ndarray, r_mat: np.ndarray, h: np.ndarray) -> None:
+        self.bank.update(y, r_mat, h)
+        innov = self.bank.y[0]
+        self.nis = float(innov @ self.bank.SI[0] @ innov)
+
+    def _blend(self, t_s: float) -> np.ndarray:
+        """The state estimate: the gust filter's in a gust, the calm filter's in calm air, weighted by the gust
+        activity the gust filter's force shows; while it is high the calm filter is restarted from the gust
+        filter, so it takes over from a good state when the air calms."""
+        bank = self.bank
+        if bank.size == 1:
+            return bank.x[0]
+        dt = t_s - self._blend_t if math.isfinite(self._blend_t) else 0.0
+        self._blend_t = t_s
+        f = float(bank.x[0, 4])
+        w = self.gust_gate(f - self.f_slow(f, dt), dt)
+        if w >= self.p.gust_hold_weight:
+            bank.x[1], bank.P[1] = bank.x[0], bank.P[0]
+        self.gust_weight = w
+        return w * bank.x[0] + (1.0 - w) * bank.x[1]
+
+    def update(self, tel: Telemetry) -> Estimate | None:
+        if not (math.isfinite(tel.pos_t_s) and math.isfinite(tel.vel_t_s) and math.isfinite(tel.thrust_t_s)):
+            return None
+        if not finite_samples(tel):
+            self.rejected_samples += 1
+            return None
+        if not self._started:
+            self._start(tel)
+        elif abs(min(tel.pos_t_s, tel.vel_t_s) - self._t) > self.p.max_gap_s:
+            # nothing to predict across (and an exponential of a huge interval overflows): start again
+            self.restarts += 1
+            self._start(tel)
+        u_now, a_z = vertical_inputs(tel, self.model.g_m_s2)
+        p = self.p
+        rows: list[tuple[float, np.ndarray, float, float]] = []  # (t, H row, y - offset, variance)
+        for key, ts in (("pos", tel.pos_t_s), ("vel", tel.vel_t_s), ("acc", tel.accel_t_s)):
+            if ts < self._seen[key] - MIN_DT_S:  # older than what we already used: arrived out of order
+                self.late_samples += 1
+        if tel.pos_t_s > self._seen["pos"]:
+            self._seen["pos"] = tel.pos_t_s
+            rows.append((tel.pos_t_s, self._e[0], tel.pos_m[2], p.pos_std_m**2))
+        if tel.vel_t_s > self._seen["vel"]:
+            self._seen["vel"] = tel.vel_t_s
+            rows.append((tel.vel_t_s, self._e[1], tel.vel_m_s[2], p.vel_std_m_s**2))
+        m = self.model
+        vz = tel.vel_m_s[2]
+        if math.isfinite(tel.accel_t_s) and tel.accel_t_s > self._seen["acc"]:
+            self._seen["acc"] = tel.accel_t_s
+            kd_u, _ = m.drag_k
+            net = u_now - m.uav_mass_kg * (a_z + m.g_m_s2) - kd_u * vz * abs(vz)
+            var = (m.uav_mass_kg * p.accel_std_m_s2) ** 2
+            rows.append((tel.accel_t_s, self.H_net, net + m.stiffness_n_m * m.rest_length_m, var))
+        t_ref = min(tel.pos_t_s, tel.vel_t_s)
+        kept = [r for r in rows if abs(r[0] - t_ref) <= p.max_gap_s]  # a sample far from its frame's: garbage
+        self.rejected_samples += len(rows) - len(kept)
+        rows = sorted(kept, key=lambda r: r[0])
+        i = 0
+        while i < len(rows):
+            t = rows[i][0]
+            group = [r for r in rows[i:] if r[0] - t <= MIN_DT_S]
+            i += len(group)
+            if t < self._t - MIN_DT_S:
+                self.late_samples += len(group)
+                continue
+            self._predict_to(t)
+            h = np.array([r[1] for r in group])
+            y = np.array([r[2] for r in group])
+            r_mat = np.diag([r[3] for r in group])
+            self._update(y, r_mat, h)
+            if self.nis > p.innovation_gate:
+                self.outliers += 1
+        if math.isfinite(tel.accel_t_s):
+            self._u = known_inputs(a_z, vz)
+        # predict a copy forward to the frame time: the estimate is for now, not for when the samples were taken
+        x = self._blend(tel.t_s)
+        lag = tel.t_s - self._t
+        if MIN_DT_S < lag <= p.max_gap_s:
+            phi, gam, _ = self._mats(lag)
+            x = phi @ x + gam @ self._u
+        fs = m.stiffness_n_m * (x[0] - x[2] - m.rest_length_m) + m.damping_n_s_m * (x[1] - x[3])
+        return Estimate(
+            tel.t_s,
+            float(x[2]),
+            float(x[3]),
+            float(x[0]),
+            float(x[1]),
+            float(x[4]),
+            float(fs),
+            self.nis,
+            gust_weight=self.gust_weight,
+        )
