@@ -1,8 +1,10 @@
 """In-process simulation: plant + gust + autopilot + sensors, stepped together, with an optional companion.
 
 ``Vehicle`` is the seam that the MAVLink process (``sitl.__main__``) and the in-process runner share: it
-advances one autopilot period per ``tick()``, takes a ``Target`` and publishes ``Telemetry``. Truth (the
-payload's state) is available from ``Vehicle.truth()`` for scoring and logging only.
+advances one autopilot period per ``tick()``, takes a ``Target`` and publishes ``Telemetry`` (what the sensors
+measure) and a frozen ``VehicleState`` (the true vehicle and its held target, ``sitl.state``), the only record
+the MAVLink side reads. Truth (the payload's state, ``Truth``) is available from ``Vehicle.truth()`` for scoring
+and logging only.
 
 ``run`` flies a reference for a scenario and returns a ``SimLog`` of numpy arrays: with no companion the
 autopilot tracks the reference directly (as if streamed at its own rate); with a companion, the companion sees
@@ -25,8 +27,9 @@ from flightcore.records import Target, Telemetry
 from sitl.autopilot import Autopilot
 from sitl.dryden import generate_gust
 from sitl.params import PlantParams, Scenario
-from sitl.plant import IVZP, IZ, IZP, Plant, hover_state, spring_tension
+from sitl.plant import IPHI, IPSI, ITHETA, IVX, IVY, IVZ, IVZP, IX, IY, IZ, IZP, Plant, hover_state, spring_tension
 from sitl.sensors import SensorSuite
+from sitl.state import Truth, VehicleState
 
 STATE_NAMES = ("x", "y", "z", "phi", "theta", "psi", "zp", "vx", "vy", "vz", "p", "q", "r", "vzp")
 GUST_MARGIN_S = 1.0
@@ -72,12 +75,16 @@ class Vehicle:
         until = gust_until_s if gust_until_s is not None else max(scenario.duration_s, g.t_off_s + g.ramp_s)
         self.gust = generate_gust(g, until + GUST_MARGIN_S, sub_seed(seed, "gust"))
         self.dt_s = pp.dt_s
+        self.tick_rate_hz = scenario.autopilot.rate_hz
+        """``tick()``s per second of vehicle time (the autopilot's rate)."""
         self.n_sub = round(scenario.autopilot.rate_hz**-1 / self.dt_s)
         if abs(self.n_sub * self.dt_s * scenario.autopilot.rate_hz - 1.0) > 1e-9:
             raise ValueError("the physics step must divide the autopilot period")
         self.k_steps = 0
         self.u_cmd: tuple[float, float, float, float] = self.plant.u_act
         self.wind: tuple[float, float, float] = self.gust.wind_at(0.0)
+        self._state: tuple[int, object, VehicleState] | None = None
+        """``state()`` of (k_steps, held target): it changes only with a tick or a new target."""
         self._sample_sensors()
 
     @property
@@ -99,6 +106,34 @@ class Vehicle:
     def set_target(self, target: Target) -> None:
         """Track ``target`` from now on (GUIDED semantics: propagated until the next one)."""
         self.autopilot.set_target(target, self.t_s)
+
+    def reset_attitude_command(self) -> None:
+        """Re-seed the autopilot's attitude command filters at the current attitude (before a takeoff)."""
+        self.autopilot.reset_attitude_filters(self.plant.state)
+
+    def state(self) -> VehicleState:
+        """The vehicle and its held target now, as a frozen record (world frame, z up)."""
+        held = self.autopilot.held
+        cached = self._state
+        if cached is not None and cached[0] == self.k_steps and cached[1] is held:
+            return cached[2]
+        s = self.plant.state
+        t = self.t_s
+        pos, vel, acc = held.at(t)
+        st = VehicleState(
+            t,
+            (s[IX], s[IY], s[IZ]),
+            (s[IVX], s[IVY], s[IVZ]),
+            (s[IPHI], s[ITHETA], s[IPSI]),
+            held.target,
+            held.t_set_s,
+            pos,
+            vel,
+            (acc[0], acc[1], acc[2]),
+            self.autopilot.last_att_cmd,
+        )
+        self._state = (self.k_steps, held, st)
+        return st
 
     def acceleration(self) -> list[float]:
         """State derivative now (true accelerations), with the actuators and air as they are."""
@@ -135,17 +170,12 @@ class Vehicle:
         """What the autopilot publishes now."""
         return self.sensors.telemetry(self.t_s)
 
-    def truth(self) -> dict[str, float]:
+    def truth(self) -> Truth:
         """True payload and attachment state, for scoring only (never for the companion)."""
         s = self.plant.state
         d = self.acceleration()
-        c = self.plant.c
-        return {
-            "zp": s[IZP],
-            "vzp": s[IVZP],
-            "azp": d[13],
-            "tension": spring_tension(c, s[IZ], s[IZP], s[9], s[IVZP]),
-        }
+        tension = spring_tension(self.plant.c, s[IZ], s[IZP], s[IVZ], s[IVZP])
+        return Truth(s[IZP], s[IVZP], d[13], tension)
 
 
 @dataclass
@@ -206,15 +236,15 @@ def run(
             r = reference.sample(t)
             s = veh.plant.state
             tr = veh.truth()
-            pos, vel, acc = ap.held.at(t)
+            st = veh.state()
             cols["t"].append(t)
             cols["state"].append(list(s))
             cols["u"].append(veh.plant.u_act)
             cols["wind"].append(veh.wind)
-            cols["target"].append((*pos, *vel, *acc))
+            cols["target"].append((*st.target_pos_m, *st.target_vel_m_s, *st.target_acc_m_s2))
             cols["ref"].append((*r.pos, *r.vel, *r.acc))
-            cols["azp"].append(tr["azp"])
-            cols["tension"].append(tr["tension"])
+            cols["azp"].append(tr.azp_m_s2)
+            cols["tension"].append(tr.tension_n)
             cols["stage"].append(r.stage)
         if k < n_ticks:
             veh.tick()

@@ -27,7 +27,7 @@ from conftest import ROOT, free_udp_port
 
 from flightcore.wire import mavlink as M
 from labtools.client import MavClient
-from sitl.mav.copter import SHAPE_ACCEL_XY_M_S2
+from sitl.mav.ramp import SHAPE_ACCEL_XY_M_S2
 
 SPEEDUP = "10"
 ALT_M = 5.0

@@ -432,7 +432,8 @@ def test_lockstep_runs_are_identical(start_sitl, tmp_path: Path) -> None:
 
 def test_guided_frames_and_masks_as_arducopter() -> None:
     """In-process: the SET_POSITION_TARGET_LOCAL_NED frames and type masks become the right world targets."""
-    from sitl.mav.copter import Copter, GuidedTarget, TargetResult
+    from sitl.mav.copter import Copter
+    from sitl.mav.guided import GuidedTarget, TargetResult
     from sitl.mav.params import FlightConfig, ParamState
     from sitl.params import load_scenario
 
@@ -536,7 +537,7 @@ def _copter_taking_off(config=None, alt_m: float = 10.0):
 
 def test_land_detector_needs_a_second_at_the_ground_not_climbing() -> None:
     """A GUIDED climb that takes over the take-off at ground level keeps flying; a target at the ground lands."""
-    from sitl.mav.copter import GuidedTarget
+    from sitl.mav.guided import GuidedTarget
 
     c, _, run = _copter_taking_off()
     run(0.2)
@@ -562,7 +563,7 @@ def _copter_in_air(config=None, alt_m: float = 10.0):
 
 def test_setpoint_validation_keeps_the_last_valid_target() -> None:
     """Non-finite, too fast, outside the fence box, too far a jump: refused, counted, the last target stays."""
-    from sitl.mav.copter import GuidedTarget, TargetResult, fence_violation
+    from sitl.mav.guided import GuidedTarget, TargetResult, fence_violation
     from sitl.mav.params import FlightConfig
 
     c, texts, run = _copter_in_air()
@@ -623,7 +624,7 @@ def test_takeoff_above_the_fence_is_refused() -> None:
 
 def test_setpoint_loss_failsafe_lands_only_after_targets() -> None:
     """PLD_FS_GUID_TIME: LAND once no valid target came for that long, in a GUIDED flight that had targets."""
-    from sitl.mav.copter import GuidedTarget
+    from sitl.mav.guided import GuidedTarget
     from sitl.mav.params import FlightConfig
 
     c, texts, run = _copter_in_air(FlightConfig(guided_fs_time_s=2.0), alt_m=3.0)
@@ -671,8 +672,9 @@ def test_fence_parameters_and_refusals_over_mavlink(start_sitl) -> None:
 
 def test_stops_and_land_entry_are_shaped() -> None:
     """A stop brakes along a velocity ramp (no step for the paper's autopilot), LAND ramps its descent rate."""
-    from sitl.mav.copter import LAND_ACCEL_Z_M_S2, SHAPE_ACCEL_XY_M_S2, GuidedTarget, VelocityRamp
+    from sitl.mav.guided import GuidedTarget
     from sitl.mav.params import FlightConfig
+    from sitl.mav.ramp import LAND_ACCEL_Z_M_S2, SHAPE_ACCEL_XY_M_S2, VelocityRamp
 
     ramp = VelocityRamp.start(2.0, (1.0, 2.0, 3.0), (1.5, 0.0, 0.4), (0.0, 0.0, -1.0), 0.3, LAND_ACCEL_Z_M_S2)
     start, end = ramp.target(2.0), ramp.target(2.0 + max(ramp.durations_s))

@@ -27,6 +27,8 @@ EARTH_RADIUS_M = 6378137.0
 """WGS-84 equatorial radius of the flat-earth lat/lon about home (as ``flightcore.missionfile``)."""
 SIM_EPOCH_UNIX_US = 1_704_067_200_000_000
 """SYSTEM_TIME.time_unix_usec and tlog stamps are this (2024-01-01T00:00:00Z) plus the simulation time."""
+HEARTBEAT_US = 1_000_000
+"""HEARTBEAT goes to every link at 1 Hz, whatever the stream rates."""
 UINT32 = 0xFFFFFFFF
 DEG_E7 = 1e7
 GPS_SATELLITES = 12
@@ -272,20 +274,18 @@ class MessageBuilder:
 
     def attitude_target(self, snap: Snapshot) -> Any:
         t = snap.tel
-        q = _q_from_euler(*euler_world_to_ned(*self.copter.vehicle.autopilot.last_att_cmd))
+        q = _q_from_euler(*euler_world_to_ned(*self.copter.vehicle.state().att_cmd_rad))
         return _ATTITUDE_TARGET(
             snap.ms(t.thrust_t_s), ATT_TARGET_RATES_IGNORED, q, 0.0, 0.0, 0.0, self._thrust_norm(t.thrust_n)
         )
 
     def position_target_local_ned(self, snap: Snapshot) -> Any:
-        c = self.copter
-        held = c.vehicle.autopilot.held
-        pos, vel, acc = held.at(c.vehicle.t_s)
-        x, y, z = world_to_ned(*pos)
-        vx, vy, vz = world_to_ned(*vel)
-        ax, ay, az = world_to_ned(*acc)
-        yaw = euler_world_to_ned(0.0, 0.0, held.target.yaw_rad)[2]
-        yaw_rate = world_to_ned(0.0, 0.0, held.target.yaw_rate_rad_s)[2]
+        st = self.copter.vehicle.state()
+        x, y, z = world_to_ned(*st.target_pos_m)
+        vx, vy, vz = world_to_ned(*st.target_vel_m_s)
+        ax, ay, az = world_to_ned(*st.target_acc_m_s2)
+        yaw = euler_world_to_ned(0.0, 0.0, st.target.yaw_rad)[2]
+        yaw_rate = world_to_ned(0.0, 0.0, st.target.yaw_rate_rad_s)[2]
         return mavlink.MAVLink_position_target_local_ned_message(
             (snap.now_us // 1000) & UINT32,
             mavlink.MAV_FRAME_LOCAL_NED,

@@ -1,0 +1,74 @@
+"""The MAVLink parameter protocol: PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET over ``sitl.mav.params``.
+
+A read is answered on the asking link; a PARAM_SET (accepted or not) is answered with the parameter's value on
+every link, as ArduPilot does. A value is checked against its range and against the other parameters before it
+is applied; a change to the plant applies in flight (``Vehicle.replace_plant``), the others as the table says.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from flightcore.wire import mavlink
+from sitl.mav import params as P
+from sitl.mav.copter import Copter
+from sitl.mav.links import Link
+
+
+class ParamHandlers:
+    """The parameter messages of one vehicle; ``notify`` sends a STATUSTEXT, ``broadcast`` queues on every link."""
+
+    def __init__(self, copter: Copter, notify: Callable[[int, str], None], broadcast: Callable[[Any], None]) -> None:
+        self.copter = copter
+        self.notify = notify
+        self.broadcast = broadcast
+
+    def handlers(self) -> dict[str, Callable[[Link, Any], None]]:
+        return {
+            "PARAM_REQUEST_LIST": self.on_param_request_list,
+            "PARAM_REQUEST_READ": self.on_param_request_read,
+            "PARAM_SET": self.on_param_set,
+        }
+
+    def param_value(self, idx: int) -> Any:
+        """PARAM_VALUE of the parameter at table index ``idx``."""
+        spec = P.PARAMS[idx]
+        return mavlink.MAVLink_param_value_message(
+            spec.name.encode(), self.copter.params.value(spec), spec.ptype, len(P.PARAMS), idx
+        )
+
+    def on_param_request_list(self, link: Link, m: Any) -> None:
+        for i in range(len(P.PARAMS)):
+            link.queue(self.param_value(i))
+
+    def on_param_request_read(self, link: Link, m: Any) -> None:
+        idx = m.param_index if m.param_index >= 0 else P.BY_NAME.get(P.decode_id(m.param_id), -1)
+        if 0 <= idx < len(P.PARAMS):
+            link.queue(self.param_value(idx))
+
+    def on_param_set(self, link: Link, m: Any) -> None:
+        name = P.decode_id(m.param_id)
+        idx = P.BY_NAME.get(name)
+        if idx is None:
+            self.notify(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
+            return
+        spec = P.PARAMS[idx]
+        value = float(m.param_value)
+        problem = P.check(spec, value)
+        c = self.copter
+        if problem is None:
+            new = c.params.with_value(spec, value)
+            problem = P.inconsistency(new)
+        if problem is None:
+            try:
+                if new.scenario.plant != c.params.scenario.plant:
+                    c.vehicle.replace_plant(new.scenario.plant)
+                c.params = new
+            except ValueError as exc:
+                problem = f"{name}: {exc}"
+        if problem is not None:
+            self.notify(mavlink.MAV_SEVERITY_WARNING, problem)
+        elif spec.when == P.AT_ARM and c.armed:
+            self.notify(mavlink.MAV_SEVERITY_INFO, f"{name} applies at next arming")
+        self.broadcast(self.param_value(idx))
