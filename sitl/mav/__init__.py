@@ -1,12 +1,16 @@
 """The MAVLink side of the SITL: it translates between MAVLink (NED, ArduCopter semantics) and ``sitl.sim``.
 
-No physics lives here. Modules, one concept each:
+No physics lives here, and the vehicle is read only through its frozen records (``sitl.state``). Modules, one
+concept each:
 
-- ``links``: UDP links in pymavlink notation, per-link parser/encoder, batching, tlog.
-- ``params``: the ArduPilot-style parameter table mapped onto the scenario and flight settings.
-- ``copter``: ArduCopter's flight logic as seen on MAVLink (modes, arming, takeoff, land, GUIDED targets).
-- ``streams``: telemetry messages built from ``flightcore.records.Telemetry`` and per-link stream schedules.
-- ``server``: the process loop (clocks, lockstep, command dispatch, parameters, missions, truth log).
+- ``server``: the process loop, wiring the pieces below.
+- ``pacing``: real time / speedup / lockstep clocks and the lockstep handshake.
+- ``commands``, ``param_protocol``, ``missions``, ``truthlog``: the protocol handlers and the truth outputs.
+- ``copter``: ArduCopter's flight logic (modes, arming, takeoff, land, GUID_TIMEOUT, failsafes).
+- ``guided``: GUIDED target validation; ``landing``: the land detector; ``ramp``: shaped stops;
+  ``ground``: the telemetry of a vehicle at rest.
+- ``streams``: telemetry messages and per-link stream schedules; ``links``: UDP links, batching, tlog;
+  ``params``: the ArduPilot-style parameter table mapped onto the scenario and flight settings.
 
 The wire itself (dialect, framing, decoding, signing) is ``flightcore.wire``, shared with the companion.
 """
