@@ -17,14 +17,12 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from flightcore.frames import body_flu_to_frd, euler_world_to_ned, world_to_ned
+from flightcore.frames import body_flu_to_frd, euler_world_to_ned, ne_to_latlon, world_to_ned
 from flightcore.records import Telemetry
 from flightcore.wire import mavlink
 from flightcore.wire.framing import PayloadPacker
 from sitl.mav.copter import BRAKE, GUIDED, Copter
 
-EARTH_RADIUS_M = 6378137.0
-"""WGS-84 equatorial radius of the flat-earth lat/lon about home (as ``flightcore.missionfile``)."""
 SIM_EPOCH_UNIX_US = 1_704_067_200_000_000
 """SYSTEM_TIME.time_unix_usec and tlog stamps are this (2024-01-01T00:00:00Z) plus the simulation time."""
 HEARTBEAT_US = 1_000_000
@@ -181,8 +179,7 @@ class MessageBuilder:
         """lat, lon (degE7), alt AMSL and above home (mm) of a world position."""
         cfg = self.copter.params.config
         n, e, d = world_to_ned(*pos_world)
-        lat = cfg.home_lat_deg + math.degrees(n / EARTH_RADIUS_M)
-        lon = cfg.home_lon_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(cfg.home_lat_deg))))
+        lat, lon = ne_to_latlon(n, e, cfg.home_lat_deg, cfg.home_lon_deg)
         return round(lat * DEG_E7), round(lon * DEG_E7), round((cfg.home_alt_m - d) * 1000), round(-d * 1000)
 
     # --- messages
