@@ -140,7 +140,7 @@ class GustParams:
         check_ranges(
             self,
             positive=("altitude_m", "airspeed_m_s", "grid_dt_s", "w20_kt", "sigma_w_m_s"),
-            non_negative=("scale", "ramp_s", "t_on_s"),
+            non_negative=("scale", "ramp_s"),
         )
         if self.t_off_s < self.t_on_s:
             raise ValueError(f"t_off_s {self.t_off_s} must not be before t_on_s {self.t_on_s}")
