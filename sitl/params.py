@@ -137,11 +137,9 @@ class GustParams:
     seed_offset: int = 0
 
     def __post_init__(self) -> None:
-        check_ranges(
-            self,
-            positive=("altitude_m", "airspeed_m_s", "grid_dt_s", "w20_kt", "sigma_w_m_s"),
-            non_negative=("scale", "ramp_s"),
-        )
+        check_ranges(self, positive=("grid_dt_s",), non_negative=("scale", "ramp_s"))
+        if self.enabled:  # a disabled gust is only the mean wind: its spectrum's parameters do not matter
+            check_ranges(self, positive=("altitude_m", "airspeed_m_s", "w20_kt", "sigma_w_m_s"))
         if self.t_off_s < self.t_on_s:
             raise ValueError(f"t_off_s {self.t_off_s} must not be before t_on_s {self.t_on_s}")
 
