@@ -3,8 +3,9 @@
 The daemon turns what it sees (a HEARTBEAT, a frame, the answers to its take-off commands, a wall-clock tick)
 into a typed observation record, asks ``transition`` for the next phase and the actions to take, and carries
 them out. Nothing here touches a socket, a clock or a log, so every transition is unit-tested on its own
-(``tests/test_flight_state.py``). The I/O-heavy steps (setup, the take-off commands, a mission frame's
-pipeline) stay in the daemon as actions; their outcomes come back here as observations.
+(``tests/test_flight_state.py``). The I/O-heavy steps are actions carried out elsewhere (setup and the
+commands in ``companion.session``, the take-off or take-over in ``companion.flight_start``, a mission frame's
+pipeline in ``companion.mission_step``); their outcomes come back here as observations.
 
 The daemon applies a ``Transition`` in this order: phase := ``next``, the ``actions`` in order, the ``event``,
 ``exit`` (the exit status is set once: the first one wins), then the status line if ``status``.

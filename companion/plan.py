@@ -1,17 +1,19 @@
 """Planning: what the command line resolves to before anything is connected.
 
 ``build_plan`` loads and checks the mission, its reference trajectory and the companion config, so that a bad
-file is a usage error (exit 2) and nothing is flown. Nothing here touches the link.
+file is a usage error (exit 2) and nothing is flown; ``start_record`` is the plan as the log's first record.
+Nothing here touches the link.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
 from companion.failsafe import FailsafeParams
+from companion.flightlog import PreviousRun, StartRecord
 from companion.model import CompanionConfig, load_config
 from companion.pipeline import make_law
 from flightcore.missionfile import Mission, load_mission
@@ -108,3 +110,14 @@ def build_plan(opts: DaemonOptions) -> FlightPlan:
         land_time_s=land if land is not None else ref.t_end_s,
         handover_s=handover_time(ref, opts.takeoff_handover_m),
     )
+
+
+def start_record(opts: DaemonOptions, plan: FlightPlan, estimator: str, previous: PreviousRun | None) -> StartRecord:
+    """The log's ``start`` record: what this run flies (``estimator``: the pipeline's) and the run it continues."""
+    return StartRecord(
+        mission=plan.mission.name, source=plan.mission.source, attenuation=opts.attenuation, estimator=estimator,
+        config=plan.config.name, sensors=opts.sensors, endpoint=opts.endpoint, rate_hz=plan.rate_hz,
+        land_time_s=plan.land_time_s, handover_s=plan.handover_s, takeoff_alt_m=plan.takeoff_alt_m,
+        climb_speed_m_s=plan.climb_speed_m_s, model=asdict(plan.config.model), failsafe=asdict(opts.failsafe),
+        stages=plan.reference.stage_names, continues=asdict(previous) if previous else None,
+    )  # fmt: skip

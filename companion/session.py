@@ -7,7 +7,9 @@ system are counted as ``foreign_messages``.
 
 Protocol: COMMAND_LONG -> COMMAND_ACK and PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE, each sent again after
 ``REQUEST_TIMEOUT_S`` up to ``REQUEST_RETRIES`` times; whatever else arrives meanwhile is kept in ``backlog`` for
-the daemon. Parameters set for the flight are remembered and restored by ``restore_params``.
+the daemon. Parameters set for the flight are remembered and restored by ``restore_params``. Our own HEARTBEAT
+goes out once per ``HEARTBEAT_PERIOD_S`` (``heartbeat_due``, ``send_heartbeat``): the autopilot's GCS failsafe
+watches it.
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ from companion.mavlink_io import MavlinkLink, mavlink
 
 REQUEST_TIMEOUT_S = 1.0
 REQUEST_RETRIES = 3
+HEARTBEAT_PERIOD_S = 1.0
+HEARTBEAT_LATE_PERIODS = 2.0
+"""A HEARTBEAT this many periods after the last one restarts the schedule (rather than catching up)."""
 PARAM_THRUST_MAX = "MOT_THST_MAX_N"
 PARAM_SPEED_UP = "WPNAV_SPEED_UP"
 PARAM_GUID_TIMEOUT = "GUID_TIMEOUT"
@@ -80,6 +85,7 @@ class AutopilotSession:
         self.speed_up_set = False
         self.param_orig: dict[str, float] = {}
         """Autopilot parameters set for the flight, with the values to restore after it."""
+        self._hb_sent_s = -math.inf
 
     # ------------------------------------------------------------------ trust
     def receive(self, timeout_s: float) -> list[Any]:
@@ -126,6 +132,16 @@ class AutopilotSession:
     def target_ids(self) -> tuple[int, int]:
         assert self.ap is not None
         return self.ap
+
+    # ------------------------------------------------------------------ our heartbeat
+    def heartbeat_due(self, wall: float) -> bool:
+        return self.link.peer is not None and wall - self._hb_sent_s >= HEARTBEAT_PERIOD_S
+
+    def send_heartbeat(self, wall: float) -> None:
+        """One HEARTBEAT; the next is due a period after this one was (not after it went): no drift below 1 Hz."""
+        if self.link.send(mio.heartbeat()):
+            late = wall - self._hb_sent_s > HEARTBEAT_LATE_PERIODS * HEARTBEAT_PERIOD_S
+            self._hb_sent_s = wall if late else self._hb_sent_s + HEARTBEAT_PERIOD_S
 
     # ------------------------------------------------------------------ requests (synchronous)
     def request(self, msg: Any, match: Callable[[Any], bool], timeout_s: float = REQUEST_TIMEOUT_S) -> Any | None:

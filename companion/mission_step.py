@@ -1,0 +1,171 @@
+"""A frame of the mission or the hold: the pipeline, the target (or the hold) sent, the frame's log record.
+
+``companion.flight_state`` decides what a frame releases (``MissionFrame``: a target, the hold, the landing or just
+the lockstep answer); this module gathers what that decision needs and carries it out. It owns the state that
+outlives a frame: the mission clock, the last fresh position (where a hold holds), the law in use (off for good
+once the estimator diverges or the telemetry goes stale; the estimator keeps running, logged and scored) and the
+count of targets sent.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from companion import mavlink_io as mio
+from companion.failsafe import DivergenceMonitor, FailsafeParams, position_stale
+from companion.flight_state import Action, Limits, MissionFrame, Phase, transition
+from companion.flightlog import FrameRecord, JsonlLog
+from companion.laws import OffLaw
+from companion.mavlink_io import MavlinkLink, mavlink
+from companion.pipeline import CompanionPipeline
+from companion.plan import FlightPlan
+from companion.session import AutopilotSession
+from companion.stats import LatencyStats
+from flightcore.records import Target, Telemetry
+
+Notify = Callable[[str, str, int | None], None]
+"""Log an event: (text, level, the STATUSTEXT severity to send it to the autopilot with, or None)."""
+
+SENT = {Action.LAND: "land", Action.SEND_HOLD: "hold", Action.SEND_TARGET: "target", Action.ANSWER: "answer"}
+"""The ``sent`` of a frame record for the action that released the frame."""
+
+
+class MissionStep:
+    """The mission's frames through ``pipeline`` to ``session``'s autopilot; ``land(ms)`` lands on frame ``ms``."""
+
+    def __init__(
+        self,
+        plan: FlightPlan,
+        fs: FailsafeParams,
+        limits: Limits,
+        pipeline: CompanionPipeline,
+        law_name: str,
+        link: MavlinkLink,
+        session: AutopilotSession,
+        log: JsonlLog,
+        note: Notify,
+        land: Callable[[int], None],
+    ) -> None:
+        self.plan = plan
+        self.fs = fs
+        self.limits = limits
+        self.pipeline = pipeline
+        self.law_name = law_name
+        self.link = link
+        self.session = session
+        self.log = log
+        self.note = note
+        self.land = land
+        self.off_law = OffLaw()
+        self.divergence = DivergenceMonitor(fs, plan.config.model)
+        self.latency = LatencyStats()
+        """Frame received -> its target sent."""
+        self.t0_ms: int | None = None
+        """Mission time zero (autopilot boot ms)."""
+        self.t_m = math.nan
+        """Mission time of the latest frame (s; NaN before the mission clock starts)."""
+        self.last_pos: tuple[float, float, float] | None = None
+        """The latest fresh position (and its time and the yaw with it): where a hold holds."""
+        self.last_pos_t_s = -math.inf
+        self.last_yaw = 0.0
+        self.hold_pos: tuple[float, float, float] | None = None
+        self.targets_sent = 0
+        self.non_finite_targets = 0
+        self._stage_names = plan.reference.stage_names
+
+    # ------------------------------------------------------------------ state the flight's phases change
+    def set_t0(self, t0_ms: int) -> None:
+        """Mission time zero := frame ``t0_ms`` (for the pipeline's reference too)."""
+        self.t0_ms = t0_ms
+        self.pipeline.mission_t0_s = t0_ms / mio.MS_PER_S
+
+    def stage_name(self, t_m: float) -> str:
+        return self._stage_names[self.plan.reference.stage_at(max(0.0, t_m))]
+
+    def law_off(self) -> None:
+        """No attenuation from now on (the estimator keeps running: it is logged and scored)."""
+        if self.law_name != "off":
+            self.pipeline.law = self.off_law
+            self.law_name = "off"
+
+    def hold_here(self) -> None:
+        """Hold where the vehicle is once its position comes in again."""
+        self.hold_pos = None
+
+    def enter_hold(self, why: str) -> None:
+        """Law off and hold at the last fresh position, with a warning (log and autopilot)."""
+        self.law_off()
+        self.hold_pos = self.last_pos
+        self.note(f"{why}: correction off, holding position {self.hold_pos}", "warning", mavlink.MAV_SEVERITY_WARNING)
+
+    def wall_hold(self, why: str, last_frame_ms: int | None) -> None:
+        """Enter the hold on a wall tick and send the hold target at once: no frame is coming to carry it."""
+        self.enter_hold(why)
+        if self.hold_pos is not None and last_frame_ms is not None:
+            self._send_hold(last_frame_ms)
+
+    # ------------------------------------------------------------------ one frame
+    def fly(self, phase: Phase, ms: int, tel: Telemetry, frame_msg: Any | None) -> Phase:
+        """Frame ``ms`` seen in ``phase`` (``tel``; ``frame_msg`` its SYSTEM_TIME, for the latency): the next phase."""
+        assert self.t0_ms is not None
+        t_m = (ms - self.t0_ms) / mio.MS_PER_S
+        self.t_m = t_m
+        stale = position_stale(tel.t_s, tel.pos_t_s, self.fs.stale_s)
+        if not stale:
+            self.last_pos, self.last_pos_t_s, self.last_yaw = tel.pos_m, tel.pos_t_s, tel.att_rad[2]
+        obs = MissionFrame(stale, t_m >= self.plan.land_time_s, t_m < self.plan.handover_s,
+                           self.hold_pos is not None or self.last_pos is not None)
+        tr = transition(phase, obs, self.limits)
+        if Action.ENTER_HOLD in tr.actions:
+            self.enter_hold(f"stale telemetry: no new LOCAL_POSITION_NED for {tel.t_s - tel.pos_t_s:.2f} s")
+        target = None if stale else self._target(t_m, tel)
+        if self.hold_pos is None and phase == Phase.HOLD and self.last_pos is not None:
+            self.hold_pos = self.last_pos
+        send = tr.actions[-1]
+        self._release(send, ms, target, frame_msg)
+        self._log_frame(ms, t_m, tr.next, tel.pos_m[2], target, SENT[send])
+        return tr.next
+
+    def _target(self, t_m: float, tel: Telemetry) -> Target:
+        """The pipeline's target, always finite; a divergence (or a non-finite target) switches the law off."""
+        target = self.pipeline.on_telemetry(tel)
+        reason = self.divergence.update(self.pipeline.estimate)
+        if not target.is_finite():
+            self.non_finite_targets += 1
+            reason = reason or "non-finite target"
+        if reason is not None and self.law_name != "off":
+            self.law_off()
+            self.note(f"estimator diverged: {reason}: attenuation off", "warning", mavlink.MAV_SEVERITY_WARNING)
+        if not target.is_finite():
+            target = self.off_law.target(t_m, self.plan.reference.sample(max(0.0, t_m)), None)
+        return target
+
+    def _release(self, send: Action, ms: int, target: Target | None, frame_msg: Any | None) -> None:
+        """Carry out the action that releases frame ``ms``."""
+        if send == Action.LAND:
+            self.land(ms)
+        elif send == Action.SEND_HOLD:
+            self._send_hold(ms)
+        elif send == Action.SEND_TARGET:
+            assert target is not None
+            if self.link.send(mio.position_target(ms, target, *self.session.target_ids())) and frame_msg is not None:
+                self.latency.add(self.link.last_send_s - frame_msg.rx_s)
+            self.targets_sent += 1
+        else:
+            self.link.send(mio.lockstep_answer(ms))
+
+    def _send_hold(self, ms: int) -> None:
+        assert self.hold_pos is not None
+        self.link.send(mio.hold_target(ms, self.hold_pos, self.last_yaw, *self.session.target_ids()))
+
+    def _log_frame(self, ms: int, t_m: float, phase: Phase, z: float, target: Target | None, sent: str) -> None:
+        d = self.pipeline.diagnostics()
+        est = self.pipeline.estimate
+        self.log.write(FrameRecord(
+            ms=ms, t=t_m, phase=phase.value, stage=self.stage_name(t_m), law=self.law_name, z=z,
+            zp_hat=d["zp_hat_m"], vzp_hat=est.vzp_m_s if est else math.nan, gust_hat=d["gust_force_hat_n"],
+            nis=d["nis"], d_est=d["d_est_m"], corr=d["correction_m"], sent=sent,
+            tgt=None if target is None else (*target.pos_m, *target.vel_m_s, *target.acc_m_s2),
+        ))  # fmt: skip
