@@ -180,7 +180,7 @@ def main() -> int:
     clog = d / "companion.jsonl"
     land_time_s = load_mission(MISSION).land_time_s() or 0.0
     comp_cmd = [sys.executable, "-m", "companion", f"udpin:{LOOPBACK}:{comp_port}", "--mission", MISSION,
-                "--attenuation", LAW, "--config", SCENARIO, "--sensors", "ideal", "--rate-hz", f"{RATE_HZ:g}",
+                "--attenuation", LAW, "--companion-config", SCENARIO, "--sensors", "ideal", "--rate-hz", f"{RATE_HZ:g}",
                 "--log", str(clog), "--quiet", "--exit-on-link-loss", "--takeoff-handover-m", "0"]
     sitl_cmd = [sys.executable, "-m", "sitl", "--scenario", SCENARIO, "--seed", str(args.seed), "--speedup", "1",
                 "--out", f"udpout:{LOOPBACK}:{comp_port}", "--out", f"udpout:{LOOPBACK}:{gcs.port}",

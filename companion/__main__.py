@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mission", default="five_stage.waypoints", help="QGC WPL 110 file (or a shipped name)")
     ap.add_argument("--attenuation", choices=LAWS, default="improved", help="attenuation law")
     ap.add_argument("--estimator", choices=ESTIMATORS, default=None, help="override the law's estimator")
-    ap.add_argument("--config", default=None, help="companion config name or TOML (default: per --scenario-hint)")
+    ap.add_argument("--companion-config", "--config", dest="config", default=None,
+                    help="companion config name or TOML (default: per --scenario-hint; --config is the old name)")
     ap.add_argument("--scenario-hint", default=None, help="pick the companion config named like this scenario")
     ap.add_argument(
         "--sensors", choices=("ideal", "realistic"), default="ideal", help="what the companion assumes of the noise"

@@ -133,7 +133,7 @@ def companion_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
     mission = spec.mission or sc.mission
     cfg = spec.companion_config or companion_config_name(spec.scenario)
     cmd = [spec.python, "-m", "companion", f"udpin:{LOOPBACK}:{port}", "--mission", mission,
-           "--attenuation", spec.law, "--config", cfg, "--sensors", sc.sensors.profile,
+           "--attenuation", spec.law, "--companion-config", cfg, "--sensors", sc.sensors.profile,
            "--rate-hz", f"{sc.sensors.telemetry_rate_hz:g}", "--log", str(spec.run_dir / COMPANION_LOG),
            "--exit-on-link-loss", "--quiet"]
     if spec.estimator:
