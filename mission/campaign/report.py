@@ -82,7 +82,8 @@ def failures(rows: pd.DataFrame, laws: pd.DataFrame) -> pd.DataFrame:
             out.append({"kind": "diverged", "law": r["law"], "seed": r["seed"], "detail": f"peak {peak:.3g} m",
                         "reproducer": r["reproducer"]})
         elif r["red_iae_dyn"] < 0.0 or r["red_acc_rms"] < 0.0:
-            detail = f"IAE_dyn {r['red_iae_dyn'] * PERCENT:+.1f} %, acc {r['red_acc_rms'] * PERCENT:+.1f} %"
+            detail = (f"reduction IAE_dyn {r['red_iae_dyn'] * PERCENT:+.1f} %, "
+                      f"acceleration RMS {r['red_acc_rms'] * PERCENT:+.1f} %")
             out.append({"kind": "worse than off", "law": r["law"], "seed": r["seed"], "detail": detail,
                         "reproducer": r["reproducer"]})
     return pd.DataFrame(out, columns=["kind", "law", "seed", "detail", "reproducer"])
@@ -112,5 +113,5 @@ def report_text(out: Path) -> str:
         for _, f in fails.head(FAILURES_SHOWN).iterrows():
             parts.append(f"  {f['kind']:15s} {f['law']:9s} seed {f['seed']}: {f['detail']}\n    {f['reproducer']}")
         if len(fails) > FAILURES_SHOWN:
-            parts.append(f"  ... {len(fails) - FAILURES_SHOWN} more (python -m mission campaign-report {out} --all)")
+            parts.append(f"  ... {len(fails) - FAILURES_SHOWN} more in {out / 'failures.csv'}")
     return "\n".join(parts)
