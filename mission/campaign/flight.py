@@ -29,7 +29,10 @@ from mission.simulate import RunSpec, run_one
 from sitl.params import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-CODE_PACKAGES = ("flightcore", "sitl", "companion", "mission", "labtools")
+CODE_PACKAGES = ("flightcore", "sitl", "companion")
+CODE_FILES = ("mission/simulate.py", "mission/metrics.py", "mission/campaign/flight.py", "labtools/faultmodel.py")
+"""What a flight runs: these packages whole and these files (a change to the report or the runner is not a new
+version of any flight)."""
 CODE_SUFFIXES = (".py", ".toml", ".waypoints")
 KEY_HEX_DIGITS = 16
 LINK_FACTORS = {"link_loss": "loss", "link_burst_len": "burst_len", "link_latency_ms": "latency_ms",
@@ -40,14 +43,15 @@ FLIGHT_STATUS_ERROR = "error"
 
 @cache
 def code_version() -> str:
-    """A hash of the flight code's sources (the packages' .py, .toml and mission files), so a changed working
-    tree is a new version even without a commit; the same sources give the same version on every machine."""
+    """A hash of the flight code's sources (``CODE_PACKAGES``' .py, .toml and mission files, and ``CODE_FILES``),
+    so a changed working tree is a new version even without a commit; the same sources give the same version on
+    every machine."""
     h = hashlib.sha256()
-    for pkg in CODE_PACKAGES:
-        for path in sorted((ROOT / pkg).rglob("*")):
-            if path.suffix in CODE_SUFFIXES and "__pycache__" not in path.parts:
-                h.update(str(path.relative_to(ROOT)).encode())
-                h.update(path.read_bytes())
+    paths = [p for pkg in CODE_PACKAGES for p in (ROOT / pkg).rglob("*")
+             if p.suffix in CODE_SUFFIXES and "__pycache__" not in p.parts]
+    for path in sorted([*paths, *(ROOT / f for f in CODE_FILES)]):
+        h.update(str(path.relative_to(ROOT)).encode())
+        h.update(path.read_bytes())
     return h.hexdigest()[:KEY_HEX_DIGITS]
 
 

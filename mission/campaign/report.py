@@ -2,9 +2,9 @@
 
 A flight's reduction of metric M is 1 - M(law) / M(off) for the ``off`` flight with the same condition and seed
 (``condition_key``). Groups are per law, and per law and value of each factor (continuous factors in
-``FACTOR_BINS`` quantile bins). Failures: an error row (the flight raised), a diverged flight (non-finite metric
-or payload peak over ``DIVERGED_PEAK_M``) and a flight worse than its ``off`` on IAE_dyn or acceleration RMS; each
-is listed with the command that reproduces it.
+``FACTOR_BINS`` quantile bins). Failures: an error row (the flight raised), a diverged flight (non-finite metric,
+or a payload peak over ``DIVERGED_PEAK_M`` where its ``off`` stayed under it) and a flight worse than its ``off``
+on IAE_dyn or acceleration RMS; each is listed with the command that reproduces it.
 """
 
 from __future__ import annotations
@@ -77,10 +77,11 @@ def failures(rows: pd.DataFrame, laws: pd.DataFrame) -> pd.DataFrame:
         out.append({"kind": "crashed", "law": r["law"], "seed": r["seed"], "detail": r.get("error", ""),
                     "reproducer": r["reproducer"]})
     for _, r in laws[laws["status"] == "ok"].iterrows():
-        peak = r.get("peak_dyn_m", math.nan)
-        if not (math.isfinite(r.get("iae_dyn_m_s", math.nan)) and math.isfinite(peak)) or peak > DIVERGED_PEAK_M:
-            out.append({"kind": "diverged", "law": r["law"], "seed": r["seed"], "detail": f"peak {peak:.3g} m",
-                        "reproducer": r["reproducer"]})
+        peak, off_peak = r.get("peak_dyn_m", math.nan), r.get("off_peak_dyn_m", math.nan)
+        finite = math.isfinite(r.get("iae_dyn_m_s", math.nan)) and math.isfinite(peak)
+        if not finite or (peak > DIVERGED_PEAK_M and not off_peak > DIVERGED_PEAK_M):
+            out.append({"kind": "diverged", "law": r["law"], "seed": r["seed"],
+                        "detail": f"peak {peak:.3g} m (off {off_peak:.3g} m)", "reproducer": r["reproducer"]})
         elif r["red_iae_dyn"] < 0.0 or r["red_acc_rms"] < 0.0:
             detail = (f"reduction IAE_dyn {r['red_iae_dyn'] * PERCENT:+.1f} %, "
                       f"acceleration RMS {r['red_acc_rms'] * PERCENT:+.1f} %")
