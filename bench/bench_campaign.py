@@ -7,7 +7,10 @@ Prints, all measured in this run:
   ``ProcessPoolExecutor`` of 2 (target <= 5 %);
 - the speed-up from 1 to 2 Dask workers (target >= 1.8x; needs 2 idle cores).
 
-Run: ``python bench/bench_campaign.py [--flights 16]`` (about 2 minutes on 2 idle cores).
+Each configuration runs ``--repeats`` times, interleaved, and the fastest run counts: on this VM the same flights'
+wall time varies by +-10 % from run to run, more than the overhead measured.
+
+Run: ``python bench/bench_campaign.py [--flights 24] [--repeats 2]`` (about 4 minutes on 2 idle cores).
 """
 
 from __future__ import annotations
@@ -24,10 +27,10 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dask.distributed import Client, LocalCluster  # noqa: E402
+from dask.distributed import Client  # noqa: E402
 
 from mission.campaign.flight import run_flight  # noqa: E402
-from mission.campaign.runner import flights, run_campaign  # noqa: E402
+from mission.campaign.runner import flights, local_cluster, run_campaign  # noqa: E402
 from mission.campaign.spec import parse_spec  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,8 +60,7 @@ def _warm(_: int) -> int:
 
 
 def dask_wall_s(spec, workers: int) -> float:
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
-            Client(cl) as client:
+    with local_cluster(workers) as cl, Client(cl) as client:
         client.run(_warm, 0)
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
@@ -78,7 +80,8 @@ def pool_wall_s(spec, workers: int) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--flights", type=int, default=16)
+    ap.add_argument("--flights", type=int, default=24)
+    ap.add_argument("--repeats", type=int, default=2)
     a = ap.parse_args()
     spec = bench_spec(a.flights)
     n = len(flights(spec))
@@ -88,9 +91,12 @@ def main() -> int:
     c0 = time.process_time()
     run_flight(one.to_json())
     flight_cpu = time.process_time() - c0
-    pool2 = pool_wall_s(spec, 2)
-    dask2 = dask_wall_s(spec, 2)
-    dask1 = dask_wall_s(spec, 1)
+    runs: dict[str, list[float]] = {"pool2": [], "dask2": [], "dask1": []}
+    for _ in range(a.repeats):
+        runs["pool2"].append(pool_wall_s(spec, 2))
+        runs["dask2"].append(dask_wall_s(spec, 2))
+        runs["dask1"].append(dask_wall_s(spec, 1))
+    pool2, dask2, dask1 = (min(runs[k]) for k in ("pool2", "dask2", "dask1"))
     print(f"calib.py: {calib:.3f} CPU s")
     print(f"one flight (case 1, 100 s, improved): {flight_cpu:.3f} CPU s = {flight_cpu / calib:.2f} x calib "
           f"(target <= 1.0)")
@@ -99,6 +105,7 @@ def main() -> int:
     print(f"Dask overhead vs a bare process pool (2 workers, same {n} flights): {dask2 / pool2 - 1:+.1%} "
           f"(pool {pool2:.1f} s; target <= +5 %)")
     print(f"speed-up 1 -> 2 Dask workers: {dask1 / dask2:.2f}x (1 worker {dask1:.1f} s; target >= 1.8x)")
+    print("all runs, s: " + "; ".join(f"{k} {', '.join(f'{v:.1f}' for v in vs)}" for k, vs in runs.items()))
     return 0
 
 

@@ -30,7 +30,10 @@ COMPARED = ["iae_dyn_m_s", "payload_acc_rms_m_s2", "peak_dyn_m", "uav_track_rms_
 
 
 def _env() -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "MAVLINK20": "1"}
+    """The environment of the campaign and of the dask processes (DASK_CONFIG: the campaign's worker settings,
+    as docs/campaigns.md tells a cluster's workers)."""
+    return {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "MAVLINK20": "1",
+            "DASK_CONFIG": str(ROOT / "mission" / "campaign")}
 
 
 def _spec(tmp_path: Path, text: str) -> Path:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import dask.config
+import yaml
 from dask.distributed import Client, LocalCluster, as_completed
 from tqdm import tqdm
 
@@ -21,6 +23,8 @@ from mission.campaign import store
 from mission.campaign.flight import FLIGHT_STATUS_OK, Flight, code_version, run_flight
 from mission.campaign.spec import CampaignSpec
 
+DASK_CONFIG = Path(__file__).with_name("dask.yaml")
+"""Worker settings for long CPU-bound tasks (why each: the file's comments)."""
 SPEC_COPY = "campaign.json"
 PROGRESS_PERIOD_S = 1.0
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -46,12 +50,23 @@ class Outcome:
     errors: int
 
 
+def apply_worker_config() -> None:
+    """Load ``dask.yaml`` into dask's configuration (a LocalCluster's workers inherit it)."""
+    dask.config.update(dask.config.config, yaml.safe_load(DASK_CONFIG.read_text()), priority="new")
+
+
+def local_cluster(workers: int | None) -> LocalCluster:
+    """One single-threaded worker process per core (or ``workers``), with the campaign's worker settings."""
+    n = workers or max(1, os.cpu_count() or 1)
+    os.environ.update({k: os.environ.get(k, v) for k, v in WORKER_ENV.items()})
+    apply_worker_config()
+    return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+
+
 def _client(scheduler: str | None, workers: int | None) -> tuple[Client, LocalCluster | None]:
     if scheduler:
         return Client(scheduler), None
-    n = workers or max(1, os.cpu_count() or 1)
-    os.environ.update({k: os.environ.get(k, v) for k, v in WORKER_ENV.items()})
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    cluster = local_cluster(workers)
     return Client(cluster), cluster
 
 
