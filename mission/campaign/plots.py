@@ -14,6 +14,7 @@ import pandas as pd  # noqa: E402
 from mission.campaign.report import PERCENT, factor_columns  # noqa: E402
 
 HEAT_BINS = 5
+HEAT_CLIP_PERCENT = 100.0
 DPI = 110
 
 
@@ -54,14 +55,20 @@ def _per_factor(laws: pd.DataFrame, col: str, path: Path) -> Path:
 
 
 def _heat(laws: pd.DataFrame, path: Path) -> Path:
+    """Median IAE_dyn reduction per bin of declared-mass x declared-stiffness error (colours clipped at +-100 %:
+    a few diverged flights must not wash the map out)."""
     g = laws.dropna(subset=["red_iae_dyn"])
+    xe = np.linspace(g["factor_model_mass_scale"].min(), g["factor_model_mass_scale"].max(), HEAT_BINS + 1)
+    ye = np.linspace(g["factor_model_stiffness_scale"].min(), g["factor_model_stiffness_scale"].max(), HEAT_BINS + 1)
+    bx = pd.cut(g["factor_model_mass_scale"], xe, include_lowest=True, labels=False)
+    by = pd.cut(g["factor_model_stiffness_scale"], ye, include_lowest=True, labels=False)
+    med = (g["red_iae_dyn"] * PERCENT).groupby([bx, by]).median()
+    grid = np.full((HEAT_BINS, HEAT_BINS), np.nan)
+    for (i, j), v in med.items():
+        grid[int(j), int(i)] = v
     fig, ax = plt.subplots(figsize=(6, 5))
-    h, xe, ye = np.histogram2d(g["factor_model_mass_scale"], g["factor_model_stiffness_scale"], bins=HEAT_BINS,
-                               weights=g["red_iae_dyn"] * PERCENT)
-    n, _, _ = np.histogram2d(g["factor_model_mass_scale"], g["factor_model_stiffness_scale"], bins=[xe, ye])
-    with np.errstate(invalid="ignore"):
-        m = ax.pcolormesh(xe, ye, (h / n).T, cmap="viridis", shading="flat")
-    fig.colorbar(m, ax=ax, label="mean IAE_dyn reduction, %")
+    m = ax.pcolormesh(xe, ye, grid, cmap="RdYlGn", vmin=-HEAT_CLIP_PERCENT, vmax=HEAT_CLIP_PERCENT, shading="flat")
+    fig.colorbar(m, ax=ax, label="median IAE_dyn reduction vs off, %")
     ax.set(xlabel="declared / true payload mass", ylabel="declared / true stiffness",
            title="IAE_dyn reduction over declared-model error")
     return _save(fig, path)
