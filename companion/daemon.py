@@ -114,10 +114,10 @@ class CompanionDaemon:
             following=lambda: self.phase == Phase.LINK_LOST, stopping=lambda: self.stop_requested, note=self.event,
         )  # fmt: skip
         pipeline = CompanionPipeline(plan.config, plan.reference, opts.attenuation, opts.estimator)
-        self.mission = MissionStep(plan, self.fs, self.limits, pipeline, opts.attenuation, link, self.session, log,
-                                   self.event, self._land)
-        self.start = FlightStart(plan, self.session, log.previous)
         self.autopilot = AutopilotState()
+        self.mission = MissionStep(plan, self.fs, self.limits, pipeline, opts.attenuation, link, self.session, log,
+                                   self.event, self._land, lambda: self.autopilot.lockstep)
+        self.start = FlightStart(plan, self.session, log.previous)
         self.phase = Phase.CONNECT
         self.exit_code: int | None = None
         self.stop_requested = False

@@ -133,6 +133,8 @@ class FrameRecord(LogRecord):
     nis: float
     d_est: float
     corr: float
+    weight: float
+    """The supervisor's weight of the correction (1 all of it, 0 none: the mission reference)."""
     sent: str
     tgt: Sequence[float] | None
     """Position, velocity and acceleration of the pipeline's target (world frame), or None."""
@@ -143,7 +145,7 @@ class FrameRecord(LogRecord):
             "type": self.TYPE, "ms": self.ms, "t": r(self.t), "phase": self.phase, "stage": self.stage,
             "law": self.law, "z": r(self.z), "zp_hat": r(self.zp_hat), "vzp_hat": r(self.vzp_hat),
             "gust_hat": r(self.gust_hat), "nis": r(self.nis), "d_est": r(self.d_est), "corr": r(self.corr),
-            "sent": self.sent, "tgt": None if self.tgt is None else [r(v) for v in self.tgt],
+            "weight": r(self.weight), "sent": self.sent, "tgt": None if self.tgt is None else [r(v) for v in self.tgt],
         }  # fmt: skip
 
 

@@ -47,6 +47,7 @@ class MissionStep:
         log: JsonlLog,
         note: Notify,
         land: Callable[[int], None],
+        lockstep: Callable[[], bool] = lambda: False,
     ) -> None:
         self.plan = plan
         self.fs = fs
@@ -58,6 +59,11 @@ class MissionStep:
         self.log = log
         self.note = note
         self.land = land
+        self.lockstep = lockstep
+        """Whether the autopilot runs in lockstep: then it waits for us and a frame's wall-clock arrival says
+        nothing about its age (the supervisor is given none)."""
+        self.last_lag_s = 0.0
+        """Arrival to send of the previous frame (the supervisor's processing-lag figure)."""
         self.off_law = OffLaw()
         self.divergence = DivergenceMonitor(fs, plan.config.model)
         self.latency = LatencyStats()
@@ -120,7 +126,7 @@ class MissionStep:
         tr = transition(phase, obs, self.limits)
         if Action.ENTER_HOLD in tr.actions:
             self.enter_hold(f"stale telemetry: no new LOCAL_POSITION_NED for {tel.t_s - tel.pos_t_s:.2f} s")
-        target = None if stale else self._target(t_m, tel)
+        target = None if stale else self._target(t_m, tel, frame_msg)
         if self.hold_pos is None and phase == Phase.HOLD and self.last_pos is not None:
             self.hold_pos = self.last_pos
         send = tr.actions[-1]
@@ -128,9 +134,15 @@ class MissionStep:
         self._log_frame(ms, t_m, tr.next, tel.pos_m[2], target, SENT[send])
         return tr.next
 
-    def _target(self, t_m: float, tel: Telemetry) -> Target:
-        """The pipeline's target, always finite; a divergence (or a non-finite target) switches the law off."""
-        target = self.pipeline.on_telemetry(tel)
+    def _target(self, t_m: float, tel: Telemetry, frame_msg: Any | None) -> Target:
+        """The pipeline's target, always finite; a divergence (or a non-finite target) switches the law off.
+
+        In real time the supervisor sees when the frame arrived (on the frame's clock: the receive instant
+        minus the frame's own time is its delay plus a constant offset) and our previous processing lag."""
+        arrival, lag = None, 0.0  # in lockstep neither means anything: the simulation waits for us
+        if frame_msg is not None and not self.lockstep():
+            arrival, lag = getattr(frame_msg, "rx_s", None), self.last_lag_s
+        target = self.pipeline.on_frame(tel, arrival, lag)
         reason = self.divergence.update(self.pipeline.estimate)
         if not target.is_finite():
             self.non_finite_targets += 1
@@ -151,7 +163,8 @@ class MissionStep:
         elif send == Action.SEND_TARGET:
             assert target is not None
             if self.link.send(mio.position_target(ms, target, *self.session.target_ids())) and frame_msg is not None:
-                self.latency.add(self.link.last_send_s - frame_msg.rx_s)
+                self.last_lag_s = self.link.last_send_s - frame_msg.rx_s
+                self.latency.add(self.last_lag_s)
             self.targets_sent += 1
         else:
             self.link.send(mio.lockstep_answer(ms))
@@ -166,6 +179,6 @@ class MissionStep:
         self.log.write(FrameRecord(
             ms=ms, t=t_m, phase=phase.value, stage=self.stage_name(t_m), law=self.law_name, z=z,
             zp_hat=d["zp_hat_m"], vzp_hat=est.vzp_m_s if est else math.nan, gust_hat=d["gust_force_hat_n"],
-            nis=d["nis"], d_est=d["d_est_m"], corr=d["correction_m"], sent=sent,
+            nis=d["nis"], d_est=d["d_est_m"], corr=d["correction_m"], weight=d["weight"], sent=sent,
             tgt=None if target is None else (*target.pos_m, *target.vel_m_s, *target.acc_m_s2),
         ))  # fmt: skip

@@ -137,12 +137,51 @@ class LawParams:
 
 
 @dataclass(frozen=True)
+class SupervisorParams:
+    """How much of the correction the supervisor trusts (``companion.supervisor``): health ramps and fades."""
+
+    delay_var_ok_s: float = 0.005
+    """Frame-delay variation (jitter, stalls, a busy machine's scheduling) still fully trusted: half a 100 Hz
+    frame."""
+    delay_var_bad_s: float = 0.020
+    """Delay variation at which the correction is off. The reverse direction (our targets) is not seen and is
+    about as late, so the loop's delay is about twice this; at 20 ms of jitter each way the correction made the
+    payload tens of times worse than off in the robustness campaign (docs/estimation.md, "The supervisor")."""
+    gap_ok_periods: float = 2.5
+    """Frame gaps (in frame periods) still trusted: one lost frame in a row."""
+    gap_bad_periods: float = 6.0
+    lag_ok_s: float = 0.005
+    """The companion's own arrival-to-send time still trusted (median 0.2 ms on an idle machine)."""
+    lag_bad_s: float = 0.025
+    fade_down_s: float = 0.5
+    """From full correction to none in at most this long once health drops (the issue asks within 1 s)."""
+    fade_up_s: float = 3.0
+    """From none back to full once healthy again: slower, so that a recurring fault keeps it down."""
+    baseline_window_s: float = 10.0
+    """Window of the running minimum of the frames' delay (the link's fixed latency and the clock offset)."""
+    peak_window_s: float = 1.0
+    """The delay variation counts at its peak over this window, so that jitter does not flicker the weight."""
+    max_step_s: float = 0.1
+    """Longest frame interval credited to a fade (a long gap is not a long healthy stretch)."""
+
+    def __post_init__(self) -> None:
+        for ok, bad in (("delay_var_ok_s", "delay_var_bad_s"), ("gap_ok_periods", "gap_bad_periods"),
+                        ("lag_ok_s", "lag_bad_s")):
+            if not getattr(self, bad) > getattr(self, ok) >= 0.0:
+                raise ValueError(f"need 0 <= {ok} < {bad}, got {getattr(self, ok)}, {getattr(self, bad)}")
+        for name in ("fade_down_s", "fade_up_s", "baseline_window_s", "peak_window_s", "max_step_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
 class CompanionConfig:
     name: str = "default"
     model: NominalModel = field(default_factory=NominalModel)
     observer: ObserverParams = field(default_factory=ObserverParams)
     kalman: KalmanParams = field(default_factory=KalmanParams)
     law: LawParams = field(default_factory=LawParams)
+    supervisor: SupervisorParams = field(default_factory=SupervisorParams)
 
 
 def load_config(

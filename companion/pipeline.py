@@ -14,7 +14,9 @@ from companion.kalman import PayloadKalman
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
 from companion.model import CompanionConfig
 from companion.observer import ReducedOrderObserver
+from companion.supervisor import Supervisor
 from flightcore.records import Target, Telemetry
+from flightcore.trajectory import RefSample
 
 LAWS = ("off", "paper", "improved")
 ESTIMATORS = ("observer", "kalman")
@@ -40,6 +42,16 @@ def make_law(kind: str, cfg: CompanionConfig, reference: ReferenceFn) -> Law:
     raise ValueError(f"unknown attenuation law {kind!r}; choose from {', '.join(LAWS)}")
 
 
+def faded(target: Target, ref: RefSample, weight: float) -> Target:
+    """``ref + weight x (target - ref)`` in position, velocity and acceleration (the heading is the target's)."""
+
+    def mix(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
+        return (b[0] + weight * (a[0] - b[0]), b[1] + weight * (a[1] - b[1]), b[2] + weight * (a[2] - b[2]))
+
+    return Target(mix(target.pos_m, ref.pos), mix(target.vel_m_s, ref.vel), mix(target.acc_m_s2, ref.acc),
+                  target.yaw_rad, target.yaw_rate_rad_s)
+
+
 class CompanionPipeline:
     """Estimator + law over a mission reference whose time zero is ``mission_t0_s`` of the vehicle's clock."""
 
@@ -60,13 +72,25 @@ class CompanionPipeline:
         self.mission_t0_s = mission_t0_s
         self.estimate: Estimate | None = None
         self.frames = 0
+        self.supervisor = Supervisor(cfg.supervisor)
 
     def on_telemetry(self, tel: Telemetry) -> Target:
+        """The target for a frame that arrived on time (in-process, lockstep)."""
+        return self.on_frame(tel)
+
+    def on_frame(self, tel: Telemetry, arrival_s: float | None = None, lag_s: float = 0.0) -> Target:
+        """The target for frame ``tel``, which arrived at ``arrival_s`` (any clock; None: on time), the previous
+        frame having taken ``lag_s`` from arrival to send: the law's, faded towards the mission reference by the
+        supervisor's weight."""
         self.frames += 1
         self.estimate = self.estimator.update(tel)
         t_m = tel.t_s - self.mission_t0_s
         ref = self.reference.sample(max(0.0, t_m))
-        return self.law.target(t_m, ref, self.estimate)
+        target = self.law.target(t_m, ref, self.estimate)
+        w = self.supervisor.update(tel.t_s, arrival_s, lag_s)
+        if w >= 1.0 or self.law.name == "off":
+            return target
+        return faded(target, ref, w)
 
     def diagnostics(self) -> Mapping[str, float]:
         e = self.estimate
@@ -77,4 +101,5 @@ class CompanionPipeline:
             "gust_weight": e.gust_weight if e else math.nan,
             "d_est_m": getattr(self.law, "d_est_m", math.nan),
             "correction_m": getattr(self.law, "last_correction_m", math.nan),
+            "weight": self.supervisor.weight,
         }

@@ -107,7 +107,7 @@ class _Echo:
     def __init__(self) -> None:
         self.seen: list[float] = []
 
-    def on_telemetry(self, tel):  # noqa: ANN001, ANN201 - a stand-in companion for one function's unit test
+    def on_frame(self, tel, arrival_s=None):  # noqa: ANN001, ANN201 - a stand-in companion for one unit test
         from flightcore.records import Target
 
         self.seen.append(tel.t_s)

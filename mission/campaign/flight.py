@@ -130,7 +130,8 @@ class InProcessLink:
         due = [x for x in self._to_companion if x[0] <= now]
         self._to_companion = [x for x in self._to_companion if x[0] > now]
         for release_s, frame in sorted(due, key=lambda x: x[0]):
-            self._to_vehicle.extend(self.rev(release_s, self.companion.on_telemetry(frame)))
+            target = self.companion.on_frame(frame, arrival_s=release_s)  # the supervisor sees the delay
+            self._to_vehicle.extend(self.rev(release_s, target))
         ready = sorted((x for x in self._to_vehicle if x[0] <= now), key=lambda x: x[0])
         self._to_vehicle = [x for x in self._to_vehicle if x[0] > now]
         return ready[-1][1] if ready else self.HOLD

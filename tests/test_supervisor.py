@@ -1,0 +1,139 @@
+"""The supervisor fades the correction when frames come late, in bursts or not at all, or when the companion
+itself is starved; the pure function first, then the pipeline, then a real companion SIGSTOPped in flight."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import ROOT, SHORT_MISSION, free_udp_port
+
+from companion.model import SupervisorParams, load_config
+from companion.pipeline import CompanionPipeline, faded
+from companion.supervisor import Supervisor, ramp_health
+from flightcore.missionfile import load_mission
+from flightcore.records import Telemetry
+from flightcore.trajectory import RefSample
+from mission.fly import child_env, stop_process
+
+PERIOD_S = 0.01
+P = SupervisorParams()
+STOP_S = 0.2
+"""The issue's starvation: a SIGSTOP of 200 ms every second."""
+STOPS = 6
+DEADMAN_S = 120.0
+"""Only a dead-man for a hung process; nothing asserts a duration."""
+
+
+def _feed(sup: Supervisor, t0: float, n: int, delay_of=lambda k: 0.0, lag_s: float = 0.0) -> list[float]:  # noqa: ANN001
+    return [sup.update(t0 + k * PERIOD_S, t0 + k * PERIOD_S + delay_of(k), lag_s) for k in range(n)]
+
+
+def test_ramp() -> None:
+    assert ramp_health(0.001, 0.005, 0.02) == 1.0 and ramp_health(0.03, 0.005, 0.02) == 0.0
+    assert ramp_health(0.0125, 0.005, 0.02) == pytest.approx(0.5)
+
+
+def test_frames_on_time_keep_the_whole_correction() -> None:
+    sup = Supervisor(P)
+    assert set(_feed(sup, 0.0, 2000, delay_of=lambda k: 0.0123)) == {1.0}  # a fixed latency is not a fault
+
+
+def test_a_stall_fades_the_correction_within_a_second_and_it_comes_back() -> None:
+    sup = Supervisor(P)
+    _feed(sup, 0.0, 500)
+    # a 200 ms stall: 20 frames read at once, the first 200 ms late
+    stalled = _feed(sup, 5.0, 20, delay_of=lambda k: STOP_S - k * PERIOD_S)
+    after = _feed(sup, 5.2, 100)  # 1 s on time again (the peak is held that long)
+    assert stalled[0] < 1.0 and min(after) == 0.0
+    n_down = next(k for k, w in enumerate(stalled + after) if w == 0.0)
+    assert n_down * PERIOD_S <= 1.0  # within a second
+    back = _feed(sup, 6.2, round((P.fade_up_s + P.peak_window_s) / PERIOD_S) + 1)
+    assert back[-1] == 1.0 and all(b >= a for a, b in zip(back, back[1:], strict=False))  # a monotone return
+
+
+def test_jitter_beyond_the_bound_keeps_it_off_and_lost_frames_fade_it() -> None:
+    jit = Supervisor(P)
+    ws = _feed(jit, 0.0, 1000, delay_of=lambda k: (k * 7919 % 100) / 100 * 0.025)  # 0-25 ms of jitter
+    assert max(ws[200:]) == 0.0
+    gaps = Supervisor(P)
+    _feed(gaps, 0.0, 100)
+    t, ws = 1.0, []
+    for _ in range(50):  # bursts of 8 lost frames
+        ws.append(gaps.update(t, None))
+        t += 8 * PERIOD_S
+    assert min(ws) == 0.0
+    lag = Supervisor(P)
+    assert _feed(lag, 0.0, 200, lag_s=0.05)[-1] == 0.0  # a starved companion: 50 ms from arrival to send
+
+
+def test_repeated_or_out_of_order_frames_change_nothing() -> None:
+    sup = Supervisor(P)
+    _feed(sup, 0.0, 100)
+    w = sup.weight
+    assert sup.update(0.5, 100.0) == w and sup.update(0.99, 0.99) == w
+
+
+def test_faded_target_is_the_reference_at_zero_and_the_law_at_one() -> None:
+    cfg = load_config("case1", sensors="ideal")
+    ref = load_mission("five_stage.waypoints").to_trajectory()
+    pipe = CompanionPipeline(cfg, ref, "improved")
+    tel = Telemetry(t_s=40.0, pos_m=(0.0, 0.0, 10.0), pos_t_s=40.0, vel_m_s=(0.0, 0.0, 0.3), vel_t_s=40.0,
+                    att_rad=(0.0, 0.0, 0.5), att_t_s=40.0, thrust_n=26.0, thrust_t_s=40.0,
+                    accel_m_s2=(0.0, 0.0, 9.9), accel_t_s=40.0)
+    target = pipe.on_telemetry(tel)
+    r = ref.sample(40.0)
+    assert faded(target, r, 1.0) == target
+    zero = faded(target, r, 0.0)
+    assert (zero.pos_m, zero.vel_m_s, zero.acc_m_s2) == (r.pos, r.vel, r.acc)
+    half = faded(target, RefSample(r.pos, r.vel, r.acc, r.yaw_rad, r.yaw_rate_rad_s, r.stage), 0.5)
+    assert half.pos_m[2] == pytest.approx(0.5 * (target.pos_m[2] + r.pos[2]))
+
+
+def test_a_starved_companion_fades_its_correction(tmp_path: Path) -> None:
+    """Real time, real processes: the companion SIGSTOPped for 200 ms every second in flight (the issue's
+    starvation) sends the mission reference, not a correction computed from stale frames; the flight goes on."""
+    mission = tmp_path / "hold.waypoints"
+    mission.write_text(SHORT_MISSION.replace("\t16\t2\t", "\t16\t12\t"))  # hold 12 s
+    log = tmp_path / "companion.jsonl"
+    port = free_udp_port()
+    with open(tmp_path / "sitl.out", "w") as so, open(tmp_path / "comp.out", "w") as co:
+        comp = subprocess.Popen([sys.executable, "-m", "companion", f"udpin:127.0.0.1:{port}", "--mission",
+                                 str(mission), "--log", str(log), "--quiet", "--attenuation", "improved"],
+                                cwd=ROOT, env=child_env(), stdout=co, stderr=subprocess.STDOUT)
+        sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--out", f"udpout:127.0.0.1:{port}"], cwd=ROOT,
+                                env=child_env(), stdout=so, stderr=subprocess.STDOUT)
+        try:
+            t0 = time.monotonic()
+            while not _frames(log, lambda r: r["t"] > 4.0):  # climbed and holding
+                assert comp.poll() is None and time.monotonic() - t0 < DEADMAN_S, (tmp_path / "comp.out").read_text()
+                time.sleep(0.1)
+            for _ in range(STOPS):
+                os.kill(comp.pid, signal.SIGSTOP)
+                time.sleep(STOP_S)
+                os.kill(comp.pid, signal.SIGCONT)
+                time.sleep(1.0 - STOP_S)
+            assert comp.wait(DEADMAN_S) == 0, (tmp_path / "comp.out").read_text()
+        finally:
+            if comp.poll() is None:
+                os.kill(comp.pid, signal.SIGCONT)
+            stop_process(sitl)
+            stop_process(comp)
+    frames = _frames(log, lambda r: r["phase"] == "mission")
+    starved = [r["weight"] for r in frames if 4.0 < r["t"] < 4.0 + STOPS]
+    assert starved and min(starved) == 0.0, starved[:50]
+    assert sum(w < 0.5 for w in starved) > len(starved) / 2  # off most of the time while it recurs
+
+
+def _frames(log: Path, pred) -> list[dict]:  # noqa: ANN001
+    if not log.exists():
+        return []
+    data = log.read_bytes()
+    recs = [json.loads(x) for x in data[: data.rfind(b"\n") + 1].splitlines()]
+    return [r for r in recs if r.get("type") == "frame" and pred(r)]
