@@ -7,7 +7,9 @@ the tests skip, saying so, when they are missing. Nothing is installed at test t
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib.util
+import math
 import os
 import queue
 import re
@@ -73,21 +75,17 @@ class _Lines:
         raise AssertionError(f"no line matching {pattern!r}; MAVProxy printed:\n{''.join(self.seen[-40:])}")
 
 
-@pytest.mark.skipif(_mavproxy_missing() is not None, reason=str(_mavproxy_missing()))
-def test_mavproxy_connects_guided_arm_and_param_set(start_sitl, tmp_path: Path) -> None:
-    gcs_port, check_port = free_udp_port(), free_udp_port()
-    start_sitl(
-        "--speedup", "2", "--out", f"udpout:127.0.0.1:{gcs_port}", "--out", f"udpout:127.0.0.1:{check_port}"
-    )
-    mp = subprocess.Popen(
+def _start_mavproxy(port: int, state_dir: Path, modules: str) -> subprocess.Popen:
+    """Headless MAVProxy on ``udpin`` ``port`` with these modules, driven through its stdin."""
+    return subprocess.Popen(
         [
             sys.executable,
             str(MAVPROXY_SCRIPT),
-            f"--master=udpin:127.0.0.1:{gcs_port}",
-            f"--state-basedir={tmp_path}",
-            "--default-modules=link,log,wp,rally,fence,param,arm,mode,misc,cmdlong,battery,rc,relay",
+            f"--master=udpin:127.0.0.1:{port}",
+            f"--state-basedir={state_dir}",
+            f"--default-modules={modules}",
         ],
-        cwd=tmp_path,
+        cwd=state_dir,
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -95,6 +93,26 @@ def test_mavproxy_connects_guided_arm_and_param_set(start_sitl, tmp_path: Path) 
         bufsize=1,
         env={**os.environ, "MAVLINK20": "1"},
     )
+
+
+def _stop_mavproxy(mp: subprocess.Popen) -> None:
+    """Close its stdin (it exits), kill it if it does not."""
+    if mp.stdin is not None:
+        mp.stdin.close()
+    try:
+        mp.wait(10)
+    except subprocess.TimeoutExpired:
+        mp.kill()
+        mp.wait()
+
+
+@pytest.mark.skipif(_mavproxy_missing() is not None, reason=str(_mavproxy_missing()))
+def test_mavproxy_connects_guided_arm_and_param_set(start_sitl, tmp_path: Path) -> None:
+    gcs_port, check_port = free_udp_port(), free_udp_port()
+    start_sitl(
+        "--speedup", "2", "--out", f"udpout:127.0.0.1:{gcs_port}", "--out", f"udpout:127.0.0.1:{check_port}"
+    )
+    mp = _start_mavproxy(gcs_port, tmp_path, "link,log,wp,rally,fence,param,arm,mode,misc,cmdlong,battery,rc,relay")
     out = _Lines(mp.stdout)
 
     def say(cmd: str) -> None:
@@ -124,20 +142,36 @@ def test_mavproxy_connects_guided_arm_and_param_set(start_sitl, tmp_path: Path) 
             out.expect(r"Requesting 0 waypoints|Saved 0 waypoints|No waypoints", 15)
             say("exit")
     finally:
-        if mp.stdin is not None:
-            mp.stdin.close()
-        try:
-            mp.wait(10)
-        except subprocess.TimeoutExpired:
-            mp.kill()
-            mp.wait()
+        _stop_mavproxy(mp)
+
+
+async def until(gen, cond, timeout_s: float = 30.0):
+    """The first item of the async generator ``gen`` that satisfies ``cond`` (dead-man ``timeout_s``)."""
+
+    async def take():
+        async for x in gen:
+            if cond(x):
+                return x
+
+    return await asyncio.wait_for(take(), timeout_s)
+
+
+@contextlib.asynccontextmanager
+async def _mavsdk_telemetry(port: int):
+    """MAVSDK (as a ground station) on ``udpin`` ``port``: the telemetry plugin of the first autopilot."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=15.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        yield TelemetryAsync(system)
 
 
 @pytest.mark.skipif(_mavsdk_missing() is not None, reason=str(_mavsdk_missing()))
 def test_mavsdk_reads_position_velocity_attitude(start_sitl) -> None:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
     sdk_port, ctl_port = free_udp_port(), free_udp_port()
     start_sitl(
         "--speedup", "4", "--out", f"udpout:127.0.0.1:{sdk_port}", "--out", f"udpout:127.0.0.1:{ctl_port}"
@@ -150,21 +184,8 @@ def test_mavsdk_reads_position_velocity_attitude(start_sitl) -> None:
 
         return await asyncio.wait_for(take(), timeout_s)
 
-    async def until(gen, cond, timeout_s: float = 20.0):
-        async def take():
-            async for x in gen:
-                if cond(x):
-                    return x
-
-        return await asyncio.wait_for(take(), timeout_s)
-
     async def run() -> None:
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(cfg) as sdk:
-            await sdk.add_any_connection(f"udpin://127.0.0.1:{sdk_port}")
-            system = await sdk.first_autopilot(timeout_s=15.0)
-            assert system is not None, "MAVSDK found no autopilot"
-            tel = TelemetryAsync(system)
+        async with _mavsdk_telemetry(sdk_port) as tel:
             for set_rate in (tel.set_rate_position, tel.set_rate_velocity_ned, tel.set_rate_attitude_euler):
                 await set_rate(20.0)
             pos = await first(tel.subscribe_position())
@@ -180,3 +201,77 @@ def test_mavsdk_reads_position_velocity_attitude(start_sitl) -> None:
                 assert pos.relative_altitude_m < 10.5
 
     asyncio.run(run())
+
+
+@pytest.mark.skipif(_mavsdk_missing() is not None, reason=str(_mavsdk_missing()))
+def test_mavsdk_gets_telemetry_battery_and_health_without_asking(start_sitl) -> None:
+    """The default stream rates (SRn_): MAVSDK calls no set_rate_* and still gets position, attitude, a battery
+    that is not NaN and a health that says armable, with a global position; the vehicle then flies for it."""
+    sdk_port, ctl_port = free_udp_port(), free_udp_port()
+    start_sitl(
+        "--speedup", "4", "--out", f"udpout:127.0.0.1:{sdk_port}", "--out", f"udpout:127.0.0.1:{ctl_port}"
+    )
+
+    async def run() -> None:
+        async with _mavsdk_telemetry(sdk_port) as tel:
+            pos = await until(tel.subscribe_position(), lambda p: True)
+            assert (pos.latitude_deg, pos.longitude_deg) == pytest.approx((-22.0, -47.9), abs=1e-6)
+            att = await until(tel.subscribe_attitude_euler(), lambda a: True)
+            assert att.yaw_deg == pytest.approx(-28.6479, abs=0.01)
+            bat = await until(tel.subscribe_battery(), lambda b: True)
+            assert bat.voltage_v == pytest.approx(16.8, abs=0.1) and bat.remaining_percent == pytest.approx(100.0)
+            health = await until(tel.subscribe_health(), lambda h: h.is_armable and h.is_global_position_ok)
+            assert health.is_local_position_ok and health.is_gyrometer_calibration_ok
+            gps = await until(tel.subscribe_gps_info(), lambda g: True)
+            assert gps.num_satellites > 0 and gps.fix_type.name == "FIX_3D"
+            with MavClient(ctl_port) as ctl:
+                assert ctl.wait_heartbeat(10) is not None
+                assert (ctl.set_mode(M.COPTER_MODE_GUIDED), ctl.arm(), ctl.takeoff(5.0)) == (ACCEPTED,) * 3
+                pos = await until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 4.5)
+                assert pos.relative_altitude_m < 5.5
+                loaded = await until(tel.subscribe_battery(), lambda b: b.voltage_v < 16.6)
+                assert math.isfinite(loaded.voltage_v) and loaded.remaining_percent <= 100.0
+
+    asyncio.run(run())
+
+
+@pytest.mark.skipif(_mavproxy_missing() is not None, reason=str(_mavproxy_missing()))
+def test_mavproxy_param_list_after_ftp_nak(start_sitl, tmp_path: Path) -> None:
+    """MAVProxy with its ftp module (a default one) asks for @PARAM/param.pck first: the NAK sends it straight to
+    PARAM_REQUEST_LIST, so the list is complete in about a second instead of after ~12 s of FTP retries;
+    ``param show`` then lists every parameter, and a ``param set`` typed at once is applied."""
+    from sitl.mav import params as P
+
+    gcs_port, check_port = free_udp_port(), free_udp_port()
+    sitl = start_sitl(
+        "--speedup", "1", "--out", f"udpout:127.0.0.1:{gcs_port}", "--out", f"udpout:127.0.0.1:{check_port}"
+    )
+    mp = _start_mavproxy(gcs_port, tmp_path, "link,log,ftp,param,arm,mode,misc,cmdlong,battery")
+    out = _Lines(mp.stdout)
+    names = {s.name for s in P.PARAMS}
+    try:
+        out.expect(r"Detected vehicle 1:1|online system 1")
+        t_connected = time.monotonic()
+        got = out.expect(r"Received \d+ parameters", 60)  # dead-man only: it takes about a second
+        list_s = time.monotonic() - t_connected
+        assert "(ftp)" not in got and int(re.search(r"\d+", got).group()) == len(names)
+        print(f"MAVProxy: parameter list complete {list_s:.2f} s after connecting ({len(names)} parameters)")
+        assert mp.stdin is not None
+        mp.stdin.write("param set SR1_EXTRA1 10\nparam show *\n")
+        mp.stdin.flush()
+        shown: set[str] = set()
+        while shown != names:  # one "NAME  value" a line (the first one after the prompt)
+            line = out.expect(r"\b[A-Z][A-Z0-9_]+\s+-?\d", 20)
+            shown.update(n for n in re.findall(r"\b([A-Z][A-Z0-9_]+)\s+-?\d", line) if n in names)
+        with MavClient(check_port) as check:
+            assert check.wait_heartbeat(10) is not None
+            check.send(M.MAVLink_param_request_read_message(1, 1, b"SR1_EXTRA1", -1))
+            pv = check.recv_match("PARAM_VALUE", lambda m: m.param_id == "SR1_EXTRA1", 10)
+            assert pv is not None and pv.param_value == 10.0
+        mp.stdin.write("exit\n")
+        mp.stdin.flush()
+    finally:
+        _stop_mavproxy(mp)
+    sitl.terminate()
+    summary, _ = sitl.communicate(timeout=10)
+    assert "FTP requests refused" in summary

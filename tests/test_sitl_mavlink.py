@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -111,12 +112,15 @@ def test_stream_rates_real_time(start_sitl) -> None:
         for name, hz in wanted.items():
             assert rates.get(name, 0.0) == pytest.approx(hz, rel=0.10), (name, rates)
         assert gcs_rates.get("ATTITUDE", 0.0) == pytest.approx(20.0, rel=0.10), gcs_rates
-        assert "HIGHRES_IMU" not in gcs_rates and "LOCAL_POSITION_NED" not in gcs_rates
-        assert c.set_message_interval(M.MAVLINK_MSG_ID_ATTITUDE, 0) == ACCEPTED  # 0: default (off)
+        # what it did not ask for comes at its link's SRn_ defaults (SR1_RAW_SENS 2 Hz, SR1_POSITION 4 Hz)
+        assert gcs_rates.get("HIGHRES_IMU", 0.0) <= 3 and gcs_rates.get("LOCAL_POSITION_NED", 0.0) <= 5, gcs_rates
+        assert "SYSTEM_TIME" not in gcs_rates  # the lockstep marker is never a default
+        # interval 0: back to the default (SR0_EXTRA1, 4 Hz)
+        assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0) == ACCEPTED
         assert c.set_message_interval(M.MAVLINK_MSG_ID_HIGHRES_IMU, -1) == ACCEPTED
         c.poll(0.2)
-        after = _rate(c, 0.5)
-        assert "ATTITUDE" not in after and "HIGHRES_IMU" not in after and after["LOCAL_POSITION_NED"] > 50
+        after = _rate(c, 1.0)
+        assert 2 <= after.get("ATTITUDE", 0) <= 6 and "HIGHRES_IMU" not in after and after["LOCAL_POSITION_NED"] > 50
         assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE) == ACCEPTED
         assert c.recv_match("EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_ON_GROUND
 
@@ -731,7 +735,7 @@ def test_out_of_range_ids_and_strangers_on_an_out_port(start_sitl) -> None:
         for mid in (65536.0, -1.0, 1e9):
             assert c.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, mid) == M.MAV_RESULT_FAILED
         assert c.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE) == ACCEPTED
-        assert c.recv_match("MESSAGE_INTERVAL").interval_us == -1
+        assert c.recv_match("MESSAGE_INTERVAL").interval_us == 250_000  # SR0_EXTRA1 4 Hz
         assert c.set_message_interval(M.MAVLINK_MSG_ID_ATTITUDE, 1e-7) == M.MAV_RESULT_FAILED  # 1e13 µs
         c.send(M.MAVLink_mission_count_message(1, 1, 1, 0))
         assert c.recv_match("MISSION_REQUEST_INT").seq == 0
@@ -772,3 +776,52 @@ def test_listen_peers_become_links_with_a_good_message_and_are_bounded() -> None
         for p in peers:
             p.close()
         links.close()
+
+
+def _ftp_open(seq: int, path: bytes) -> M.MAVLink_file_transfer_protocol_message:
+    """MAVProxy's first FTP request for the parameters: OpenFileRO of ``path``, session 0."""
+    payload = struct.pack("<HBBBBBBI", seq, 0, 4, len(path), 0, 0, 0, 0) + path
+    return M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(payload.ljust(251, b"\x00")))
+
+
+def test_ftp_nak_then_param_list_and_early_param_set(start_sitl) -> None:
+    """A GCS that tries FTP first gets its NAK at once; the whole list follows PARAM_REQUEST_LIST, and a PARAM_SET
+    sent right after connecting, before and while the list goes out, is applied and answered."""
+    port = free_udp_port()
+    sitl = start_sitl("--speedup", "1", *_out(port))
+    with MavClient(port) as c:
+        assert c.wait_heartbeat(10) is not None
+        c.send(M.MAVLink_param_set_message(1, 1, b"SIM_PLD_MASS", 0.6, M.MAV_PARAM_TYPE_REAL32))
+        c.send(_ftp_open(41, b"@PARAM/param.pck?withdefaults=1"))
+        before = 0  # ATTITUDE (SR0_EXTRA1, 4 Hz) messages that come before the NAK: at most one slot late
+        nak = None
+        for _ in range(200):
+            m = c.recv_match(("FILE_TRANSFER_PROTOCOL", "ATTITUDE"), timeout_s=10)
+            assert m is not None
+            if m.get_type() == "ATTITUDE":
+                before += 1
+                continue
+            nak = bytes(m.payload)
+            break
+        assert nak is not None and before <= 1
+        seq, session, opcode, size, req_opcode = struct.unpack_from("<HBBBB", nak)
+        assert (seq, session, opcode, size, req_opcode, nak[12]) == (42, 0, 129, 1, 4, 10)  # NAK FileNotFound
+        c.send(M.MAVLink_param_request_list_message(1, 1))
+        c.send(M.MAVLink_param_set_message(1, 1, b"SR0_EXTRA2", 10, M.MAV_PARAM_TYPE_INT16))
+        values: dict[str, float] = {}
+        count = None
+        while count is None or len(values) < count:
+            m = c.recv_match("PARAM_VALUE", timeout_s=10)
+            assert m is not None, f"{len(values)} of {count} parameters"
+            count = m.param_count
+            values[m.param_id] = m.param_value
+        assert count == len(values) >= 70
+        assert {"SR0_EXTRA1", "SR3_PARAMS", "BATT_CAPACITY", "SIM_BATT_VOLTAGE"} <= set(values)
+        assert values["SIM_PLD_MASS"] == pytest.approx(0.6)  # the set sent before anything else
+        c.send(M.MAVLink_param_request_read_message(1, 1, b"SR0_EXTRA2", -1))
+        assert c.recv_match("PARAM_VALUE", lambda m: m.param_id == "SR0_EXTRA2").param_value == 10.0
+        c.poll(0.2)
+        assert 8 <= _rate(c, 1.0).get("VFR_HUD", 0.0) <= 12  # the link follows its SR0_EXTRA2
+    sitl.terminate()
+    out, _ = sitl.communicate(timeout=10)
+    assert "FTP requests refused 1" in out

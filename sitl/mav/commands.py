@@ -17,9 +17,8 @@ from flightcore.wire.protocol import FORCE_MAGIC
 from sitl.mav.copter import Copter
 from sitl.mav.guided import GuidedTarget
 from sitl.mav.links import Link
+from sitl.mav.streamrates import DATA_STREAMS
 from sitl.mav.streams import (
-    DATA_STREAMS,
-    DEFAULT_INTERVAL_US,
     HEARTBEAT_US,
     ID_AUTOPILOT_VERSION,
     ID_HEARTBEAT,
@@ -132,13 +131,16 @@ class CommandHandlers:
             link.queue(after)
 
     def set_message_interval(self, link: Link, mid: int, interval_us: float) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL on this link (0: the default rate, < 0: off); HEARTBEAT stays 1 Hz."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL on this link (0: the default rate, the link's SRn_ one; < 0: off);
+        HEARTBEAT stays 1 Hz."""
         if mid == ID_HEARTBEAT:
             return mavlink.MAV_RESULT_ACCEPTED if interval_us in (0.0, HEARTBEAT_US) else mavlink.MAV_RESULT_DENIED
         if mid not in STREAMABLE or not math.isfinite(interval_us) or interval_us > INT32_MAX:
             return mavlink.MAV_RESULT_FAILED
-        iv = DEFAULT_INTERVAL_US.get(mid, -1) if interval_us == 0.0 else round(interval_us)
-        link.state.streams.set_interval(mid, iv, self.clock_us())
+        if interval_us == 0.0:
+            link.state.streams.reset_interval(mid, self.clock_us())
+        else:
+            link.state.streams.set_interval(mid, round(interval_us), self.clock_us())
         return mavlink.MAV_RESULT_ACCEPTED
 
     def on_set_mode(self, link: Link, m: Any) -> None:

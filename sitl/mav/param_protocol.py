@@ -2,7 +2,12 @@
 
 A read is answered on the asking link; a PARAM_SET (accepted or not) is answered with the parameter's value on
 every link, as ArduPilot does. A value is checked against its range and against the other parameters before it
-is applied; a change to the plant applies in flight (``Vehicle.replace_plant``), the others as the table says.
+is applied; a change to the plant applies in flight (``Vehicle.replace_plant``), the others as the table says
+(``changed`` is told of each accepted change, e.g. so the links follow their SRn_ stream rates).
+
+A PARAM_REQUEST_LIST queues the whole table at once on the asking link (in datagrams of at most 1200 bytes):
+a PARAM_SET that arrives before or while a ground station reads the list is handled as soon as it arrives and
+answered after the table, with the new value.
 """
 
 from __future__ import annotations
@@ -19,10 +24,17 @@ from sitl.mav.links import Link
 class ParamHandlers:
     """The parameter messages of one vehicle; ``notify`` sends a STATUSTEXT, ``broadcast`` queues on every link."""
 
-    def __init__(self, copter: Copter, notify: Callable[[int, str], None], broadcast: Callable[[Any], None]) -> None:
+    def __init__(
+        self,
+        copter: Copter,
+        notify: Callable[[int, str], None],
+        broadcast: Callable[[Any], None],
+        changed: Callable[[P.ParamSpec], None] | None = None,
+    ) -> None:
         self.copter = copter
         self.notify = notify
         self.broadcast = broadcast
+        self.changed = changed or (lambda _spec: None)
 
     def handlers(self) -> dict[str, Callable[[Link, Any], None]]:
         return {
@@ -65,6 +77,7 @@ class ParamHandlers:
                 if new.scenario.plant != c.params.scenario.plant:
                     c.vehicle.replace_plant(new.scenario.plant)
                 c.params = new
+                self.changed(spec)
             except ValueError as exc:
                 problem = f"{name}: {exc}"
         if problem is not None:

@@ -15,11 +15,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from flightcore.wire import mavlink
+from sitl.mav.power import BatteryConfig
+from sitl.mav.streamrates import SR_GROUPS, SR_LINKS, SR_RATE_MAX_HZ, StreamRates, field_name
 from sitl.params import Scenario
 
 PARAM_ID_LEN = 16
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT8 = mavlink.MAV_PARAM_TYPE_INT8
+INT16 = mavlink.MAV_PARAM_TYPE_INT16
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
 NOW = "now"
 AT_ARM = "arm"
@@ -30,6 +33,8 @@ FENCE_ALT_SPAN_M = 1e4
 TARGET_LIMIT_MAX = 1000.0
 """Upper bound of PLD_TGT_VMAX (m/s) and PLD_TGT_AMAX (m/s/s)."""
 FS_TIME_MAX_S = 600.0
+BATT_CAPACITY_MAX_MAH = 1_000_000
+BATT_VOLTAGE_MAX_V = 100.0
 FENCE_PAIRS = (
     ("PLD_FENCE_NMIN", "PLD_FENCE_NMAX"),
     ("PLD_FENCE_EMIN", "PLD_FENCE_EMAX"),
@@ -218,6 +223,17 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
                   "largest target acceleration accepted"),
             _spec("PLD_FS_GUID_TIME", "config.guided_fs_time_s", 0.0, FS_TIME_MAX_S, "s",
                   "no GUIDED target for this long in a GUIDED flight -> LAND (0: off)"),
+            _spec("BATT_CAPACITY", "battery.capacity_mah", 1, BATT_CAPACITY_MAX_MAH, "mAh",
+                  "battery capacity (BATTERY_STATUS, SYS_STATUS remaining)", ptype=INT32),
+            _spec("SIM_BATT_VOLTAGE", "battery.full_voltage_v", 1.0, BATT_VOLTAGE_MAX_V, "V",
+                  "battery voltage when full (cells: this / 4.2 V)"),
+            *(
+                _spec(f"SR{n}_{group}", f"streams.sr{n}.{field_name(group)}", 0, SR_RATE_MAX_HZ, "Hz",
+                      f"link {n}{'+' if n == SR_LINKS - 1 else ''} default rate of the {group} messages",
+                      ptype=INT16)
+                for n in range(SR_LINKS)
+                for group, _ in SR_GROUPS
+            ),
         ),
         key=lambda s: s.name,
     )
@@ -243,6 +259,8 @@ class ParamState:
 
     scenario: Scenario
     config: FlightConfig
+    battery: BatteryConfig = BatteryConfig()
+    streams: StreamRates = StreamRates()
 
     def value(self, spec: ParamSpec) -> float:
         return float(_get(self, spec.paths[0]))
@@ -279,6 +297,11 @@ def inconsistency(state: ParamState) -> str | None:
         if a >= b:
             return f"{lo} must be below {hi}"
     return None
+
+
+def is_stream_rate(spec: ParamSpec) -> bool:
+    """An SRn_ parameter: the links' stream schedules follow it."""
+    return spec.paths[0].startswith("streams.")
 
 
 def decode_id(param_id: str | bytes) -> str:

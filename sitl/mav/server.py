@@ -22,10 +22,12 @@ from flightcore.wire.signing import Signer, Verifier
 from sitl.mav import params as P
 from sitl.mav.commands import CommandHandlers
 from sitl.mav.copter import Copter
+from sitl.mav.ftp import FtpHandlers
 from sitl.mav.links import Link, LinkSet, Security, TLog, out_link
 from sitl.mav.missions import MissionHandlers
 from sitl.mav.pacing import Pacer
 from sitl.mav.param_protocol import ParamHandlers
+from sitl.mav.streamrates import StreamSchedule, default_intervals
 from sitl.mav.streams import (
     HEARTBEAT_US,
     ID_HEARTBEAT,
@@ -33,7 +35,6 @@ from sitl.mav.streams import (
     SIM_EPOCH_UNIX_US,
     MessageBuilder,
     Snapshot,
-    StreamSchedule,
 )
 from sitl.mav.truthlog import TruthLog, TruthOutputs
 from sitl.params import Scenario
@@ -118,15 +119,26 @@ class SitlServer:
         )
         mission_handlers = MissionHandlers()
         self.missions = mission_handlers.missions
+        self.ftp = FtpHandlers()
         self._handlers: dict[str, Callable[[Link, Any], None]] = {
             **CommandHandlers(self.copter, self.builder, lambda: self.now_us).handlers(),
-            **ParamHandlers(self.copter, self._notify, self._broadcast).handlers(),
+            **ParamHandlers(self.copter, self._notify, self._broadcast, self._param_changed).handlers(),
             **mission_handlers.handlers(),
+            **self.ftp.handlers(),
         }
 
     # ------------------------------------------------------------------ plumbing
     def _init_link(self, link: Link) -> None:
-        link.state = LinkState(StreamSchedule(self.copter.tick_us))
+        link.state = LinkState(StreamSchedule(self.copter.tick_us, self._default_intervals(link), self.now_us))
+
+    def _default_intervals(self, link: Link) -> dict[int, int]:
+        """The link's SRn_ rates (n: its link number)."""
+        return default_intervals(self.copter.params.streams.for_link(link.link_id))
+
+    def _param_changed(self, spec: P.ParamSpec) -> None:
+        if P.is_stream_rate(spec):
+            for link in self.links.links:
+                link.state.streams.set_defaults(self._default_intervals(link), self.now_us)
 
     def _notify(self, severity: int, text: str) -> None:
         """A STATUSTEXT to every link, queued now (so it precedes the COMMAND_ACK it explains)."""
@@ -167,6 +179,8 @@ class SitlServer:
             line += f"; unsendable telemetry {self.bad_telemetry}"
         if self.links.evicted:
             line += f"; peers evicted {self.links.evicted}"
+        if self.ftp.refused:
+            line += f"; FTP requests refused {self.ftp.refused}"
         if self.security is not None:
             line += "; " + self.security.verifier.summary()
         return line

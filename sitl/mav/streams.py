@@ -22,6 +22,9 @@ from flightcore.records import Telemetry
 from flightcore.wire import mavlink
 from flightcore.wire.framing import PayloadPacker
 from sitl.mav.copter import BRAKE, GUIDED, Copter
+from sitl.mav.power import Battery
+from sitl.mav.status import StatusBuilder
+from sitl.mav.streamrates import DATA_STREAMS
 
 SIM_EPOCH_UNIX_US = 1_704_067_200_000_000
 """SYSTEM_TIME.time_unix_usec and tlog stamps are this (2024-01-01T00:00:00Z) plus the simulation time."""
@@ -37,17 +40,6 @@ ATT_TARGET_RATES_IGNORED = (
     mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
     | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
     | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-)
-SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
-    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 )
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -77,29 +69,13 @@ ID_TIMESYNC = mavlink.MAVLINK_MSG_ID_TIMESYNC
 ID_HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 ID_EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ID_AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-
-DATA_STREAMS: dict[int, tuple[int, ...]] = {
-    mavlink.MAV_DATA_STREAM_RAW_SENSORS: (ID_HIGHRES_IMU,),
-    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (
-        ID_SYS_STATUS,
-        ID_GPS_RAW_INT,
-        ID_EXTENDED_SYS_STATE,
-        ID_POSITION_TARGET_LOCAL_NED,
-    ),
-    mavlink.MAV_DATA_STREAM_POSITION: (ID_GLOBAL_POSITION_INT, ID_LOCAL_POSITION_NED),
-    mavlink.MAV_DATA_STREAM_EXTRA1: (ID_ATTITUDE, ID_ATTITUDE_TARGET),
-    mavlink.MAV_DATA_STREAM_EXTRA2: (ID_VFR_HUD,),
-    mavlink.MAV_DATA_STREAM_EXTRA3: (ID_SYSTEM_TIME,),
-}
-"""REQUEST_DATA_STREAM groups (ArduCopter's SRn_ groups, with this SITL's messages)."""
-DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(i for g in DATA_STREAMS.values() for i in g)
+ID_BATTERY_STATUS = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
 
 STREAMABLE = frozenset({*DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL], ID_TIMESYNC, ID_HOME_POSITION})
-"""Messages that MAV_CMD_SET_MESSAGE_INTERVAL accepts (HEARTBEAT is always 1 Hz)."""
+"""Messages that MAV_CMD_SET_MESSAGE_INTERVAL accepts (HEARTBEAT is always 1 Hz); the REQUEST_DATA_STREAM groups
+and the SRn_ default rates are ``sitl.mav.streamrates``'s."""
 REQUESTABLE = frozenset({*STREAMABLE, ID_HEARTBEAT, ID_AUTOPILOT_VERSION})
 """Messages that MAV_CMD_REQUEST_MESSAGE sends once."""
-DEFAULT_INTERVAL_US: dict[int, int] = {}
-"""Rates a link starts with (and 'default' of SET_MESSAGE_INTERVAL): none, as ArduCopter with SRn_ = 0."""
 
 
 _ATTITUDE = PayloadPacker(mavlink.MAVLink_attitude_message)
@@ -148,9 +124,12 @@ class MessageBuilder:
 
     def __init__(self, copter: Copter) -> None:
         self.copter = copter
+        self.battery = Battery()
+        self.status = StatusBuilder(copter, self.battery)
         self._build = {
             ID_HEARTBEAT: self.heartbeat,
             ID_SYS_STATUS: self.sys_status,
+            ID_BATTERY_STATUS: self.battery_status,
             ID_SYSTEM_TIME: self.system_time,
             ID_GPS_RAW_INT: self.gps_raw_int,
             ID_ATTITUDE: self.attitude,
@@ -169,6 +148,7 @@ class MessageBuilder:
     def snapshot(self, now_us: int) -> Snapshot:
         c = self.copter
         tel = c.telemetry(now_us)
+        self.battery.update(now_us, tel.thrust_n, c.flying, c.params.battery)
         return Snapshot(now_us, tel, c.offset_us)
 
     def build(self, msg_id: int, snap: Snapshot) -> Any:
@@ -200,9 +180,10 @@ class MessageBuilder:
         )
 
     def sys_status(self, snap: Snapshot) -> Any:
-        return mavlink.MAVLink_sys_status_message(
-            SENSORS, SENSORS, SENSORS, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
-        )
+        return self.status.sys_status()
+
+    def battery_status(self, snap: Snapshot) -> Any:
+        return self.status.battery_status()
 
     def system_time(self, snap: Snapshot) -> Any:
         return _SYSTEM_TIME(SIM_EPOCH_UNIX_US + snap.now_us, (snap.now_us // 1000) & UINT32)
@@ -336,51 +317,3 @@ class MessageBuilder:
         return mavlink.MAVLink_autopilot_version_message(
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0, [0] * 18
         )
-
-
-class StreamSchedule:
-    """One link's message intervals (µs of simulation time) and when each is next due.
-
-    A message at interval T is due at the multiples of T, so streams at the telemetry rate (or a divisor of
-    it) come out on the telemetry frames, and any rate is exact on average at the autopilot-period grid.
-    """
-
-    __slots__ = ("interval_us", "next_us", "earliest_us", "min_interval_us")
-
-    def __init__(self, min_interval_us: int) -> None:
-        self.interval_us: dict[int, int] = dict(DEFAULT_INTERVAL_US)
-        self.next_us: dict[int, int] = dict.fromkeys(self.interval_us, 0)
-        self.earliest_us = 0
-        self.min_interval_us = min_interval_us
-
-    @property
-    def active(self) -> bool:
-        return bool(self.interval_us)
-
-    def set_interval(self, msg_id: int, interval_us: int, now_us: int) -> None:
-        """Stream ``msg_id`` every ``interval_us`` (<= 0 stops it); intervals are at least one tick."""
-        if interval_us <= 0:
-            self.interval_us.pop(msg_id, None)
-            self.next_us.pop(msg_id, None)
-        else:
-            iv = max(int(interval_us), self.min_interval_us)
-            self.interval_us[msg_id] = iv
-            self.next_us[msg_id] = -(-now_us // iv) * iv
-        self.earliest_us = min(self.next_us.values(), default=1 << 62)
-
-    def due(self, now_us: int) -> list[int]:
-        """Messages due at ``now_us`` (each is then scheduled for its next slot)."""
-        if now_us < self.earliest_us:
-            return []
-        out = []
-        nxt = self.next_us
-        for mid, t in nxt.items():
-            if t <= now_us:
-                out.append(mid)
-                iv = self.interval_us[mid]
-                t += iv
-                if t <= now_us:
-                    t = (now_us // iv + 1) * iv
-                nxt[mid] = t
-        self.earliest_us = min(nxt.values(), default=1 << 62)
-        return out
