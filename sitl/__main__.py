@@ -19,6 +19,7 @@ from types import FrameType  # noqa: E402
 from flightcore.wire.endpoint import Endpoint, EndpointError  # noqa: E402
 from flightcore.wire.signing import SigningKeyError, load_key  # noqa: E402
 from sitl.mav.links import PortInUseError  # noqa: E402
+from sitl.mav.pacing import LOCKSTEP_DEAD_MAN_S  # noqa: E402
 from sitl.mav.params import FlightConfig  # noqa: E402
 from sitl.mav.server import ServerOptions, SitlServer  # noqa: E402
 from sitl.params import ScenarioError, load_scenario  # noqa: E402
@@ -60,8 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--lockstep-timeout-s",
         type=_positive,
-        default=1.0,
-        help="wall time without an answer before lockstep falls back to real time",
+        default=LOCKSTEP_DEAD_MAN_S,
+        help="wall time without an answer before lockstep falls back to real time (the client is gone; "
+        "until then simulated time waits, the frame repeated every second)",
     )
     ap.add_argument(
         "--out",

@@ -9,7 +9,8 @@ from typing import Any
 import pytest
 
 from flightcore.wire.protocol import LOCKSTEP_OFF_TEXT, LOCKSTEP_ON_TEXT
-from sitl.mav.pacing import FRAME_SPIN_S, MAX_LAG_S, Pacer
+from sitl.mav.pacing import FRAME_SPIN_S, LOCKSTEP_DEAD_MAN_S, MAX_LAG_S, REPEAT_S, Pacer
+from sitl.mav.server import ServerOptions
 
 TICK_US = 2000
 FRAME_US = 10_000
@@ -34,11 +35,12 @@ class FakeWall:
         return ["sock"] if self.ready_at_s is not None and self.t_s >= self.ready_at_s else []
 
 
-def _pacer(wall: FakeWall, lockstep: bool = False, speedup: float = 1.0, answers: bool = False) -> tuple[Pacer, list]:
+def _pacer(wall: FakeWall, lockstep: bool = False, speedup: float = 1.0, answers: bool = False,
+           timeout_s: float = 0.5, repeat: Any = lambda: None) -> tuple[Pacer, list]:
     texts: list[str] = []
     pacer = Pacer(
-        lockstep, speedup, 0.5, wall.wait, lambda _socks, ms: answers and ms is not None,
-        lambda _sev, text: texts.append(text), lambda: False, wall.clock,
+        lockstep, speedup, timeout_s, wall.wait, lambda _socks, ms: answers and ms is not None,
+        lambda _sev, text: texts.append(text), lambda: False, wall.clock, repeat,
     )  # fmt: skip
     return pacer, texts
 
@@ -120,3 +122,32 @@ def test_real_time_pacer_never_takes_answers() -> None:
     pacer, _ = _pacer(FakeWall(), lockstep=False)
     pacer.mark_frame(20_000)
     assert pacer.latest_frame_ms == -1 and not pacer.is_answer(SimpleNamespace(time_boot_ms=20))
+
+
+def test_a_stopped_client_stops_simulated_time_and_gets_the_frame_again() -> None:
+    """The client is stopped (or starved) for 7 s of wall time: with the default timeout lockstep holds the frame
+    (simulated time does not run on in real time, so no failsafe of the vehicle fires), sends it again every
+    second, and the late answer goes on in lockstep, announced again for a client that (re)started meanwhile."""
+    assert ServerOptions.__dataclass_fields__["lockstep_timeout_s"].default == LOCKSTEP_DEAD_MAN_S >= 60.0
+    wall = FakeWall(read_s=1e-4, ready_after_s=7.0)
+    repeats: list[float] = []
+    pacer, texts = _pacer(wall, lockstep=True, answers=True, timeout_s=LOCKSTEP_DEAD_MAN_S,
+                          repeat=lambda: repeats.append(wall.t_s))
+    pacer.locked = True
+    start = wall.t_s
+    pacer.wait_answer(20, 20_000)
+    assert pacer.locked and pacer.fallbacks == 0 and 7.0 <= wall.t_s - start < 7.2
+    assert len(repeats) == pacer.repeats == 6  # at 1, 2, ... 6 s; the answer came at 7 s
+    assert [round(t - start, 1) for t in repeats] == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    assert texts == [LOCKSTEP_ON_TEXT]
+
+
+def test_a_client_gone_for_the_dead_man_time_falls_back_to_real_time() -> None:
+    wall = FakeWall(read_s=1e-3)
+    pacer, texts = _pacer(wall, lockstep=True, timeout_s=LOCKSTEP_DEAD_MAN_S)
+    pacer.locked = True
+    start = wall.t_s
+    pacer.wait_answer(20, 20_000)
+    assert wall.t_s - start == pytest.approx(LOCKSTEP_DEAD_MAN_S, abs=0.2)
+    assert not pacer.locked and pacer.fallbacks == 1 and texts == [LOCKSTEP_OFF_TEXT]
+    assert pacer.repeats == pytest.approx(LOCKSTEP_DEAD_MAN_S / REPEAT_S, abs=1)

@@ -24,7 +24,7 @@ from sitl.mav.commands import CommandHandlers
 from sitl.mav.copter import Copter
 from sitl.mav.links import Link, LinkSet, Security, TLog, out_link
 from sitl.mav.missions import MissionHandlers
-from sitl.mav.pacing import Pacer
+from sitl.mav.pacing import LOCKSTEP_DEAD_MAN_S, Pacer
 from sitl.mav.param_protocol import ParamHandlers
 from sitl.mav.streams import (
     HEARTBEAT_US,
@@ -58,7 +58,7 @@ class ServerOptions:
     truth_out: Endpoint | None = None
     tlog: str | None = None
     duration_s: float | None = None
-    lockstep_timeout_s: float = 1.0
+    lockstep_timeout_s: float = LOCKSTEP_DEAD_MAN_S
     config: P.FlightConfig = field(default_factory=P.FlightConfig)
     signing_key: bytes | None = None
     """32-byte MAVLink 2 signing key: sign everything sent, accept only signed input (``UNSIGNED_ACCEPTED``)."""
@@ -115,6 +115,7 @@ class SitlServer:
             self._poll_input,
             self._notify,
             lambda: self.stop,
+            repeat=self._repeat_frame,
         )
         mission_handlers = MissionHandlers()
         self.missions = mission_handlers.missions
@@ -222,6 +223,17 @@ class SitlServer:
         if frame and c.flying and self.truth.active:
             veh = c.vehicle
             self.truth.record(now, c.flight, veh.state(), veh.truth(), c.armed, c.mode)
+
+    def _repeat_frame(self) -> None:
+        """The frame being waited at, again (lockstep): HEARTBEAT to every link, SYSTEM_TIME (the frame marker)
+        to those with streams, so a client that lost the frame or has just started can find us and answer it."""
+        snap = self.builder.snapshot(self.now_us)
+        hb, marker = self._build(ID_HEARTBEAT, snap), self._build(ID_SYSTEM_TIME, snap)
+        for link in self.links.links:
+            for msg in (hb, marker if link.state.streams.active else None):
+                if msg is not None:
+                    link.queue(msg)
+            link.flush()
 
     def _build(self, mid: int, snap: Snapshot) -> Any:
         """A stream message, or None (counted) if the state does not fit its fields (e.g. a vehicle that flew
