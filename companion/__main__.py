@@ -88,7 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--system-id", type=int, default=1, help="our MAVLink system id")
     ap.add_argument("--component-id", type=int, default=191, help="our MAVLink component id (onboard computer)")
     ap.add_argument("--stale-s", type=_positive, default=fs.stale_s, help="position age that counts as stale")
-    ap.add_argument("--heartbeat-timeout-s", type=_positive, default=fs.heartbeat_timeout_s, help="link loss after")
+    ap.add_argument("--heartbeat-timeout-s", type=_positive, default=fs.heartbeat_timeout_s,
+                    help="link loss after this long without a HEARTBEAT (wall; in lockstep: autopilot time)")
+    ap.add_argument("--lockstep-dead-man-s", type=_positive, default=fs.lockstep_dead_man_s,
+                    help="in lockstep, link loss after this much wall time without a HEARTBEAT anyway")
     ap.add_argument("--link-wait-s", type=_positive, default=fs.link_wait_s,
                     help="without --exit-on-link-loss: wait at most this long for a lost autopilot, then exit 3 "
                          "(default: for ever)")
@@ -108,6 +111,7 @@ def options_from_args(a: argparse.Namespace) -> DaemonOptions:
         FailsafeParams(),
         stale_s=a.stale_s,
         heartbeat_timeout_s=a.heartbeat_timeout_s,
+        lockstep_dead_man_s=a.lockstep_dead_man_s,
         link_wait_s=a.link_wait_s,
         guid_timeout_s=a.guid_timeout_s,
         autopilot_land_s=a.autopilot_land_s,

@@ -15,7 +15,9 @@ This module wires the parts of one flight (``docs/companion.md``):
   ``companion.stats``: the latency histogram.
 
 Time: every decision is taken on a frame (SYSTEM_TIME) with the messages' timestamps; the wall clock only paces
-heartbeats, the status line and the link/stale timeouts. Failsafes are in ``companion.failsafe``.
+heartbeats and the status line, and times the link/stale timeouts in real time. In lockstep the heartbeat timeout
+counts the autopilot's (simulated) time, and the wall clock only backs it with a long dead-man. Failsafes are in
+``companion.failsafe``.
 """
 
 from __future__ import annotations
@@ -108,7 +110,8 @@ class CompanionDaemon:
         self.clock = clock
         self.console = Console(console if console is not None else sys.stderr, opts.quiet)
         self.fs = opts.failsafe
-        self.limits = Limits(opts.exit_on_link_loss, self.fs.link_wait_s, self.fs.heartbeat_timeout_s, self.fs.stale_s)
+        self.limits = Limits(opts.exit_on_link_loss, self.fs.link_wait_s, self.fs.heartbeat_timeout_s, self.fs.stale_s,
+                             self.fs.lockstep_dead_man_s)
         self.session = AutopilotSession(
             link, self.fs, (opts.system_id, opts.component_id), clock,
             following=lambda: self.phase == Phase.LINK_LOST, stopping=lambda: self.stop_requested, note=self.event,
@@ -124,7 +127,9 @@ class CompanionDaemon:
         self.previous = log.previous
         self.seen_guided = False
         self.thrust_max_n = plan.config.model.thrust_max_n
-        self.sync_since_s: float | None = None
+        self.sync_started = False
+        self.sync_since_ms: int | None = None
+        """Autopilot time of the first frame in sync (the sync deadlines count frame time)."""
         self.link_lost_wall: float | None = None
         self.resume_phase: Phase | None = None
         self.prev_frame_ms: int | None = None
@@ -307,6 +312,7 @@ class CompanionDaemon:
     def _on_heartbeat(self, m: Any) -> None:
         ap = self.autopilot
         ap.heartbeat(m)
+        self.watch.heartbeat_in_order()
         self._step(HeartbeatSeen(ap.armed, ap.mode, ap.guided, self.seen_guided, self.resume_phase), msg=m)
 
     def _on_statustext(self, m: Any) -> None:
@@ -325,17 +331,19 @@ class CompanionDaemon:
         self.thrust_max_n = self.session.prepare(self.plan.rate_hz, self.plan.handover_s > 0.0, self.fs,
                                                  self.thrust_max_n)
         self._step(SetupDone())
-        self.sync_since_s = self.clock()
+        self.sync_started = True
 
     # ------------------------------------------------------------------ frames
     def _on_frame(self, m: Any) -> None:
         ms = int(m.time_boot_ms)
         rebooted = self.watch.frame(ms)
-        wall = self.clock()
+        if self.sync_started and self.sync_since_ms is None:
+            self.sync_since_ms = ms
         ap = self.autopilot
         obs = FrameSeen(
             ms=ms, last_ms=self.last_frame_ms, rebooted=rebooted, missing_streams=ap.missing_streams(),
-            lockstep=ap.lockstep, sync_elapsed_s=None if self.sync_since_s is None else wall - self.sync_since_s,
+            lockstep=ap.lockstep,
+            sync_elapsed_s=None if self.sync_since_ms is None else (ms - self.sync_since_ms) / mio.MS_PER_S,
             in_air=ap.in_air(), since_takeoff_cmd_s=self.start.since_takeoff_s(ms),
         )  # fmt: skip
         self._step(obs, ms, m)
@@ -375,7 +383,8 @@ class CompanionDaemon:
         if self.session.heartbeat_due(wall):
             self.session.send_heartbeat(wall)
         obs = WallTick(
-            heartbeat_lost=self.watch.lost(wall),
+            heartbeat_age_s=self.watch.heartbeat_age_s(wall),
+            heartbeat_age_frame_s=self.watch.heartbeat_age_frame_s(),
             link_lost_for_s=None if self.link_lost_wall is None else wall - self.link_lost_wall,
             lockstep=self.lockstep,
             position_age_s=self.autopilot.position_age_s(wall),

@@ -5,7 +5,8 @@
 - estimator divergence: the estimate is not finite, or the payload estimate is further than ``zp_bound_m`` from
   the hanging position of the companion's own model for ``zp_bound_frames`` frames, or the median NIS over the
   last ``nis_window_frames`` frames exceeds ``nis_limit`` -> attenuation off;
-- link: no autopilot HEARTBEAT for ``heartbeat_timeout_s`` of wall time, or SYSTEM_TIME going backwards by more
+- link: no autopilot HEARTBEAT for ``heartbeat_timeout_s`` (wall time in real time, the autopilot's frame time in
+  lockstep, with ``lockstep_dead_man_s`` of wall time as the last resort), or SYSTEM_TIME going backwards by more
   than ``reboot_backstep_ms`` (the autopilot rebooted) -> reconnect (for at most ``link_wait_s``) or exit;
 - take-over (``takeover``): what a companion started next to a vehicle that is already armed does (a restart).
 
@@ -25,6 +26,13 @@ from enum import StrEnum
 
 from companion.estimators import Estimate
 from companion.model import NominalModel
+from flightcore.units import MS_PER_S
+
+LOCKSTEP_DEAD_MAN_S = 60.0
+"""In lockstep, wall time without an autopilot HEARTBEAT after which it is gone whatever its clock says. In
+lockstep the heartbeat timeout counts the autopilot's (simulated) time, which stops when either process is
+starved or stopped; only a vehicle that is truly gone (killed, unplugged) is silent this long, since a lockstep
+SITL repeats its HEARTBEAT every wall second while it waits for an answer."""
 
 
 @dataclass(frozen=True)
@@ -32,7 +40,10 @@ class FailsafeParams:
     stale_s: float = 0.5
     """Age (s) of the latest position sample beyond which telemetry is stale."""
     heartbeat_timeout_s: float = 5.0
-    """Wall time (s) without an autopilot HEARTBEAT that counts as a lost link (ArduPilot's FS_GCS_TIMEOUT)."""
+    """Time (s) without an autopilot HEARTBEAT that counts as a lost link (ArduPilot's FS_GCS_TIMEOUT): wall time
+    in real time, the autopilot's frame time in lockstep (``companion.flight_state.heartbeat_silence``)."""
+    lockstep_dead_man_s: float = LOCKSTEP_DEAD_MAN_S
+    """In lockstep, wall time (s) without an autopilot HEARTBEAT that is a lost link whatever the frames say."""
     reboot_backstep_ms: int = 1000
     """SYSTEM_TIME going back by more than this (ms) is a reboot (loopback UDP does not reorder that much)."""
     nis_limit: float = 1.0e4
@@ -93,27 +104,54 @@ class DivergenceMonitor:
 
 
 class LinkWatch:
-    """Heartbeat timeout and reboot detection on the autopilot's messages (times passed in)."""
+    """Heartbeat ages (wall and autopilot time) and reboot detection on the autopilot's messages (times passed in).
+
+    A HEARTBEAT carries no time of its own: its wall time is its arrival (``heartbeat``, also while a request
+    waits), its autopilot time that of the first frame handled after it (``heartbeat_in_order``, when the daemon
+    handles it among the frames)."""
 
     def __init__(self, params: FailsafeParams) -> None:
         self.p = params
         self.last_heartbeat_s: float | None = None
+        self.last_heartbeat_ms: int | None = None
+        """Autopilot time (frame ms) of the latest HEARTBEAT (None: no frame after it yet)."""
+        self._heartbeat_pending = False
         self.last_frame_ms: int | None = None
 
     def heartbeat(self, wall_s: float) -> None:
         self.last_heartbeat_s = wall_s
 
+    def heartbeat_in_order(self) -> None:
+        """The daemon handles a HEARTBEAT: the next frame gives its autopilot time."""
+        self._heartbeat_pending = True
+
     def frame(self, frame_ms: int) -> bool:
         """Record a SYSTEM_TIME; True if it went backwards (a reboot)."""
         back = self.last_frame_ms is not None and frame_ms + self.p.reboot_backstep_ms < self.last_frame_ms
         self.last_frame_ms = frame_ms
+        if self._heartbeat_pending:
+            self.last_heartbeat_ms, self._heartbeat_pending = frame_ms, False
         return back
 
+    def heartbeat_age_s(self, wall_s: float) -> float | None:
+        """Wall time since the latest HEARTBEAT (None: none yet)."""
+        return None if self.last_heartbeat_s is None else wall_s - self.last_heartbeat_s
+
+    def heartbeat_age_frame_s(self) -> float | None:
+        """Autopilot time since the latest HEARTBEAT: frames since it, in seconds (None: unknown yet)."""
+        if self.last_heartbeat_ms is None or self.last_frame_ms is None:
+            return None
+        return (self.last_frame_ms - self.last_heartbeat_ms) / MS_PER_S
+
     def lost(self, wall_s: float) -> bool:
-        return self.last_heartbeat_s is not None and wall_s - self.last_heartbeat_s > self.p.heartbeat_timeout_s
+        """Real-time rule only (no lockstep): ``heartbeat_timeout_s`` of wall time."""
+        age = self.heartbeat_age_s(wall_s)
+        return age is not None and age > self.p.heartbeat_timeout_s
 
     def reset(self) -> None:
         self.last_heartbeat_s = None
+        self.last_heartbeat_ms = None
+        self._heartbeat_pending = False
         self.last_frame_ms = None
 
 

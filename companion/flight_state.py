@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 from enum import StrEnum
 
-from companion.failsafe import Takeover
+from companion.failsafe import LOCKSTEP_DEAD_MAN_S, Takeover
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -27,9 +27,10 @@ EXIT_REFUSED = 4
 EXIT_ABORTED = 5
 
 LOCKSTEP_WAIT_S = 2.0
-"""Wall time of answered frames after which an autopilot that never said ``Lockstep: engaged`` is flown as is."""
+"""Autopilot (frame) time of answered frames after which an autopilot that never said ``Lockstep: engaged`` is
+flown as is. Frame time, not wall: a starved machine slows the frames, and with them the count."""
 STREAM_TIMEOUT_S = 10.0
-"""Wall time in sync after which missing telemetry streams are a refusal."""
+"""Autopilot (frame) time in sync after which missing telemetry streams are a refusal."""
 TAKEOFF_DETECT_S = 2.0
 """Frame time after the take-off command within which EXTENDED_SYS_STATE must leave ON_GROUND."""
 
@@ -93,7 +94,10 @@ class Limits:
     exit_on_link_loss: bool = False
     link_wait_s: float = math.inf
     heartbeat_timeout_s: float = 5.0
+    """Without a HEARTBEAT for this long the link is lost: wall time in real time, autopilot time in lockstep."""
     stale_s: float = 0.5
+    lockstep_dead_man_s: float = LOCKSTEP_DEAD_MAN_S
+    """In lockstep, wall time without a HEARTBEAT after which the link is lost anyway."""
 
 
 @dataclass(frozen=True)
@@ -125,7 +129,7 @@ class FrameSeen:
     missing_streams: tuple[str, ...] = ()
     lockstep: bool = False
     sync_elapsed_s: float | None = None
-    """Wall time since sync started (None: not started)."""
+    """Autopilot (frame) time since the first frame of the sync phase (None: not started)."""
     in_air: bool = False
     """The latest EXTENDED_SYS_STATE says taking off or in the air."""
     since_takeoff_cmd_s: float = 0.0
@@ -163,7 +167,11 @@ class MissionFrame:
 class WallTick:
     """A pass of the main loop (wall clock), after any due HEARTBEAT went out."""
 
-    heartbeat_lost: bool
+    heartbeat_age_s: float | None = None
+    """Wall time since the autopilot's latest HEARTBEAT (None: none yet)."""
+    heartbeat_age_frame_s: float | None = None
+    """Autopilot (frame) time since its latest HEARTBEAT: the latest frame's time minus that of the frame the
+    HEARTBEAT came after (None: no frame yet). In lockstep this is simulated time."""
     link_lost_for_s: float | None = None
     """Wall time since the link was lost (None: not lost)."""
     lockstep: bool = False
@@ -248,6 +256,10 @@ def _on_heartbeat(phase: Phase, hb: HeartbeatSeen) -> Transition:
 
 
 def _on_frame(phase: Phase, f: FrameSeen, limits: Limits) -> Transition:
+    if f.last_ms is not None and f.ms == f.last_ms:
+        # the same frame again: a lockstep SITL repeats the frame it waits at once per wall second, for a client
+        # that lost it or has just (re)started. Release it again; it is not a new frame for the pipeline.
+        return Transition(phase, (Action.ANSWER,))
     if f.rebooted:
         return _link_lost(phase, f"autopilot rebooted (SYSTEM_TIME went back from {f.last_ms} to {f.ms} ms)", limits)
     count, end = Action.COUNT_FRAME, Action.END_FRAME
@@ -295,9 +307,29 @@ def _on_mission_frame(phase: Phase, m: MissionFrame) -> Transition:
     return Transition(phase, (*pre, Action.SEND_TARGET))
 
 
+def heartbeat_silence(w: WallTick, limits: Limits) -> str | None:
+    """Why the autopilot counts as gone (None: it does not).
+
+    Real time: ``heartbeat_timeout_s`` of wall time, as always. Lockstep: ``heartbeat_timeout_s`` of the
+    autopilot's own (frame) time, because its clock, its heartbeats and our answers advance together, and a busy
+    machine or a stopped process only stretches them in wall time; plus ``lockstep_dead_man_s`` of wall time for
+    a vehicle that is gone (its clock stops then, and would never run out)."""
+    if w.heartbeat_age_s is None:
+        return None
+    timeout = limits.heartbeat_timeout_s
+    if not w.lockstep:
+        return f"no HEARTBEAT for {timeout:g} s" if w.heartbeat_age_s > timeout else None
+    if w.heartbeat_age_frame_s is not None and w.heartbeat_age_frame_s > timeout:
+        return f"no HEARTBEAT for {timeout:g} s of autopilot time"
+    if w.heartbeat_age_s > limits.lockstep_dead_man_s:
+        return f"no HEARTBEAT for {limits.lockstep_dead_man_s:g} s (wall, in lockstep)"
+    return None
+
+
 def _on_wall(phase: Phase, w: WallTick, limits: Limits) -> Transition:
-    if phase not in (Phase.CONNECT, Phase.LINK_LOST) and w.heartbeat_lost:
-        t = _link_lost(phase, f"no HEARTBEAT for {limits.heartbeat_timeout_s:g} s", limits)
+    silence = heartbeat_silence(w, limits) if phase not in (Phase.CONNECT, Phase.LINK_LOST) else None
+    if silence is not None:
+        t = _link_lost(phase, silence, limits)
         return Transition(t.next, t.actions, t.event, t.exit, status=True)
     if phase == Phase.LINK_LOST and w.link_lost_for_s is not None and w.link_lost_for_s > limits.link_wait_s:
         why = f"link lost: the autopilot did not come back within {limits.link_wait_s:g} s"

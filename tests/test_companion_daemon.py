@@ -161,6 +161,21 @@ def test_stale_and_link_watch() -> None:
     assert w.frame(1_000)
 
 
+def test_link_watch_ages_heartbeats_in_wall_and_autopilot_time() -> None:
+    w = LinkWatch(FailsafeParams())
+    w.frame(19_990)
+    w.heartbeat(100.0)  # its autopilot time is that of the first frame handled after it
+    w.heartbeat_in_order()
+    assert w.heartbeat_age_frame_s() is None and w.heartbeat_age_s(100.5) == pytest.approx(0.5)
+    w.frame(20_000)
+    w.frame(20_400)
+    assert w.heartbeat_age_frame_s() == pytest.approx(0.4) and w.heartbeat_age_s(130.0) == pytest.approx(30.0)
+    w.heartbeat(131.0)
+    w.heartbeat_in_order()
+    w.frame(20_410)
+    assert w.heartbeat_age_frame_s() == 0.0 and w.heartbeat_age_s(131.5) == pytest.approx(0.5)
+
+
 def test_handover_height_and_config_lookup() -> None:
     ref = load_mission("five_stage.waypoints").to_trajectory()
     t = _handover_time(ref, 0.1)
@@ -399,7 +414,9 @@ def test_garbage_datagrams_are_counted_and_dropped(procs: Procs, tmp_path: Path)
 
 def test_link_loss_exits_nonzero_with_the_log_whole(procs: Procs, tmp_path: Path) -> None:
     port = free_udp_port()
-    comp = procs.companion(port, _mission(tmp_path, hold_s=60.0), "--heartbeat-timeout-s", "1")
+    # in lockstep a killed SITL is found by the wall-clock dead-man (its clock stopped with it)
+    comp = procs.companion(port, _mission(tmp_path, hold_s=60.0), "--heartbeat-timeout-s", "1",
+                           "--lockstep-dead-man-s", "2")
     sitl = procs.sitl(port)
     _wait_log(tmp_path, lambda r: r["type"] == "frame" and r["t"] > 2.0)
     sitl.kill()

@@ -111,19 +111,54 @@ def test_pilot_takes_over_and_disarms() -> None:
 
 
 def test_link_loss_waits_or_exits() -> None:
-    t = transition(P.MISSION, WallTick(heartbeat_lost=True))
+    t = transition(P.MISSION, WallTick(heartbeat_age_s=5.1))
     assert (t.next, t.actions, t.exit, t.status) == (P.LINK_LOST, (A.ENTER_LINK_LOST,), None, True)
     assert t.event is not None and "no HEARTBEAT for 5 s" in t.event[0]
-    t = transition(P.MISSION, WallTick(heartbeat_lost=True), Limits(exit_on_link_loss=True))
+    t = transition(P.MISSION, WallTick(heartbeat_age_s=5.1), Limits(exit_on_link_loss=True))
     assert t.next == P.MISSION and t.exit is not None and t.exit.code == EXIT_LINK_LOST
-    assert transition(P.CONNECT, WallTick(heartbeat_lost=True)).next == P.CONNECT
+    assert transition(P.CONNECT, WallTick(heartbeat_age_s=5.1)).next == P.CONNECT
     limits = Limits(link_wait_s=3.0)
-    assert transition(P.LINK_LOST, WallTick(False, link_lost_for_s=2.9), limits).exit is None
-    t = transition(P.LINK_LOST, WallTick(False, link_lost_for_s=3.1), limits)
+    assert transition(P.LINK_LOST, WallTick(link_lost_for_s=2.9), limits).exit is None
+    t = transition(P.LINK_LOST, WallTick(link_lost_for_s=3.1), limits)
     assert t.exit is not None and t.exit.code == EXIT_LINK_LOST and not t.status
     t = transition(P.MISSION, frame(rebooted=True, last_ms=90_000, ms=1_000))
     assert t.next == P.LINK_LOST and A.COUNT_FRAME not in t.actions
     assert t.event is not None and "from 90000 to 1000 ms" in t.event[0]
+
+
+def test_busy_machine_in_lockstep_is_not_a_link_loss() -> None:
+    """Wall time runs ahead (the machine is busy, or our process was stopped) while the autopilot's time does
+    not: in lockstep that is no link loss, however long, up to the wall-clock dead-man."""
+    busy = WallTick(heartbeat_age_s=30.0, heartbeat_age_frame_s=0.4, lockstep=True)
+    assert transition(P.MISSION, busy).next == P.MISSION
+    assert transition(P.MISSION, busy, Limits(exit_on_link_loss=True)).exit is None
+    gone = WallTick(heartbeat_age_s=60.5, heartbeat_age_frame_s=0.4, lockstep=True)
+    t = transition(P.MISSION, gone, Limits(exit_on_link_loss=True, lockstep_dead_man_s=60.0))
+    assert t.exit is not None and t.exit.code == EXIT_LINK_LOST and "60 s (wall, in lockstep)" in t.exit.text
+
+
+def test_real_time_link_loss_is_wall_time_as_before() -> None:
+    busy = WallTick(heartbeat_age_s=30.0, heartbeat_age_frame_s=0.4, lockstep=False)
+    t = transition(P.MISSION, busy, Limits(exit_on_link_loss=True))
+    assert t.exit is not None and t.exit.code == EXIT_LINK_LOST and t.exit.text == "link lost: no HEARTBEAT for 5 s"
+    assert transition(P.MISSION, WallTick(heartbeat_age_s=4.9, heartbeat_age_frame_s=9.0)).next == P.MISSION
+
+
+def test_lockstep_link_loss_counts_autopilot_time() -> None:
+    """Frames keep coming but no HEARTBEAT among them for 5 s of the autopilot's time: lost, even if little wall
+    time passed (a lockstep run faster than real time)."""
+    t = transition(P.MISSION, WallTick(heartbeat_age_s=0.3, heartbeat_age_frame_s=5.1, lockstep=True))
+    assert t.next == P.LINK_LOST and t.event is not None and "5 s of autopilot time" in t.event[0]
+    assert transition(P.MISSION, WallTick(heartbeat_age_s=0.3, heartbeat_age_frame_s=4.9, lockstep=True)).next \
+        == P.MISSION
+    assert transition(P.MISSION, WallTick(heartbeat_age_s=None, lockstep=True)).next == P.MISSION
+
+
+def test_a_repeated_frame_is_answered_again_and_nothing_else() -> None:
+    """A lockstep SITL repeats the frame it waits at: the repeat is released again, not flown a second time."""
+    for phase in (P.SYNC, P.TAKEOFF, P.MISSION, P.HOLD, P.LANDING, P.PASSIVE):
+        t = transition(phase, frame(ms=20_000, last_ms=20_000, lockstep=True, in_air=True))
+        assert (t.next, t.actions, t.exit) == (phase, (A.ANSWER,), None)
 
 
 def test_reconnect_holds_only_a_flying_guided_vehicle() -> None:
@@ -136,11 +171,11 @@ def test_reconnect_holds_only_a_flying_guided_vehicle() -> None:
 
 def test_wall_stale_position_holds_only_in_real_time() -> None:
     limits = Limits(stale_s=0.5)
-    t = transition(P.MISSION, WallTick(False, position_age_s=0.6), limits)
+    t = transition(P.MISSION, WallTick(position_age_s=0.6), limits)
     assert (t.next, t.actions) == (P.HOLD, (A.WALL_HOLD,))
-    assert transition(P.MISSION, WallTick(False, lockstep=True, position_age_s=0.6), limits).next == P.MISSION
-    assert transition(P.MISSION, WallTick(False, position_age_s=0.4), limits).next == P.MISSION
-    assert transition(P.HOLD, WallTick(False, position_age_s=math.inf), limits).actions == ()
+    assert transition(P.MISSION, WallTick(lockstep=True, position_age_s=0.6), limits).next == P.MISSION
+    assert transition(P.MISSION, WallTick(position_age_s=0.4), limits).next == P.MISSION
+    assert transition(P.HOLD, WallTick(position_age_s=math.inf), limits).actions == ()
 
 
 @pytest.mark.parametrize(

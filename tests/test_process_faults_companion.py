@@ -41,6 +41,8 @@ CLIMB_S = 3.75
 FLIGHT_TIMEOUT_S = 90.0
 LINK_WAIT_S = 2.0
 HEARTBEAT_TIMEOUT_S = 1.0
+DEAD_MAN_S = 2.0
+"""``--lockstep-dead-man-s`` where a test kills the lockstep SITL (the default is 60 s)."""
 
 RUNNER = """
 import math, sys
@@ -193,27 +195,28 @@ def _in_flight(t_min: float) -> Callable[[dict[str, Any]], bool]:
 
 
 def test_sitl_killed_the_companion_waits_as_configured_then_exits(procs: Procs) -> None:
+    """In lockstep a killed SITL's clock stops with it: the wall-clock dead-man finds it."""
     procs.mission.write_text(MISSION.format(hold=60.0))
     port = free_udp_port()
-    comp = procs.companion(port, "--link-wait-s", repr(LINK_WAIT_S))
+    comp = procs.companion(port, "--link-wait-s", repr(LINK_WAIT_S), "--lockstep-dead-man-s", repr(DEAD_MAN_S))
     sitl = procs.sitl(port)
     _wait(procs, _in_flight(2.0))
     sitl.kill()
     killed = time.monotonic()
     assert comp.wait(30) == EXIT_LINK_LOST
     waited = time.monotonic() - killed
-    assert HEARTBEAT_TIMEOUT_S + LINK_WAIT_S <= waited < HEARTBEAT_TIMEOUT_S + LINK_WAIT_S + 5.0
+    assert DEAD_MAN_S + LINK_WAIT_S <= waited < DEAD_MAN_S + LINK_WAIT_S + 5.0
     recs = _records(procs.log)  # whole, to the last line
     assert recs[-1]["type"] == "end" and recs[-1]["exit_code"] == EXIT_LINK_LOST
     text = (procs.tmp / "companion.out").read_text()  # it says so on stderr, --quiet or not
-    assert f"warning: link lost: no HEARTBEAT for {HEARTBEAT_TIMEOUT_S:g} s; waiting for the autopilot" in text
+    assert f"warning: link lost: no HEARTBEAT for {DEAD_MAN_S:g} s (wall, in lockstep); waiting for the" in text
     assert f"error: link lost: the autopilot did not come back within {LINK_WAIT_S:g} s" in text
 
 
 def test_sitl_killed_and_restarted_the_companion_reconnects_and_never_rearms(procs: Procs) -> None:
     procs.mission.write_text(MISSION.format(hold=60.0))
     port = free_udp_port()
-    comp = procs.companion(port)  # link_wait_s = inf: it waits for ever
+    comp = procs.companion(port, "--lockstep-dead-man-s", repr(DEAD_MAN_S))  # link_wait_s = inf: waits for ever
     sitl = procs.sitl(port)
     _wait(procs, _in_flight(2.0))
     sitl.kill()
@@ -314,3 +317,27 @@ def test_companion_killed_the_autopilot_holds_then_lands_by_itself(procs: Procs,
     print(f"held within {dz_max:.3f} m of {z_kill:.2f} m; LAND {t_land - t_last:.2f} s after the last target")
     assert dz_max < 0.5
     assert truth["z"][-1] < 0.1
+
+
+def test_companion_stopped_in_lockstep_costs_wall_time_only(procs: Procs) -> None:
+    """The companion is SIGSTOPped in the air for 7 s of wall time (a starved machine, or a debugger), longer than
+    any heartbeat timeout: in lockstep simulated time waits for it, so on SIGCONT it flies on without a link loss,
+    the SITL's failsafes never fire, and the flight ends as planned (exit 0)."""
+    procs.mission.write_text(MISSION.format(hold=10.0))  # land time later than a failsafe LAND after the stop
+    port = free_udp_port()
+    comp = procs.companion(port, "--exit-on-link-loss")
+    procs.sitl(port)
+    _wait(procs, _in_flight(1.0))
+    comp.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(7.0)
+    finally:
+        comp.send_signal(signal.SIGCONT)
+    assert comp.wait(FLIGHT_TIMEOUT_S) == EXIT_OK, (procs.tmp / "companion.out").read_text()[-2000:]
+    recs = _records(procs.log)
+    assert not any("link lost" in e for e in _events(recs))
+    autopilot = [r["text"] for r in recs if r["type"] == "autopilot"]
+    assert not any(t.startswith(("Failsafe", "Guided: no target", "Lockstep: no answer")) for t in autopilot)
+    sent = [r["sent"] for r in recs if r["type"] == "frame"]
+    assert "hold" not in sent and sent.count("target") > 300
+    assert any(r["type"] == "event" and r["text"].startswith("mission land time") for r in recs)
