@@ -8,7 +8,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 export MAVLINK20 := 1
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test test-under-load lint bench clean venv
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
@@ -25,6 +25,16 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VPY) -m ruff check .
+	$(VPY) -m pytest -q
+
+# The suite while LOAD_PROCS busy loops compete for the cores (2 on the development machine); the trap stops them
+# however pytest ends.
+LOAD_PROCS ?= 2
+test-under-load: $(STAMP)
+	$(VPY) -m ruff check .
+	@set -e; pids=""; trap 'kill $$pids 2>/dev/null || true' EXIT INT TERM; \
+	for i in $$(seq $(LOAD_PROCS)); do $(VPY) -c 'while True: pass' & pids="$$pids $$!"; done; \
+	echo "test-under-load: busy loops$$pids"; \
 	$(VPY) -m pytest -q
 
 lint: $(STAMP)
