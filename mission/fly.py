@@ -324,8 +324,8 @@ def fly_many(
             while pending and len(active) < max(1, jobs):
                 i, spec = pending.pop(0)
                 fl = Flight(spec)
+                active.append((i, fl))  # before its processes start: a signal inside start() stops them too
                 fl.start()
-                active.append((i, fl))
             time.sleep(POLL_S)
             still: list[tuple[int, Flight]] = []
             for i, fl in active:
