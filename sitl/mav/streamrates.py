@@ -18,9 +18,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from flightcore.units import US_PER_S
 from flightcore.wire import mavlink
 
-US_PER_S = 1_000_000
 NO_EVENT_US = 1 << 62
 """``earliest_us`` of a schedule with nothing to send."""
 
