@@ -206,3 +206,15 @@ def _free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def test_simulate_seed_selection() -> None:
+    import argparse
+
+    from mission.__main__ import _seed_list, seeds_of
+
+    assert seeds_of(argparse.Namespace(seed_list=None, first_seed=100, seeds=3)) == [100, 101, 102]
+    assert seeds_of(argparse.Namespace(seed_list=_seed_list("3,17,40"), first_seed=0, seeds=1)) == [3, 17, 40]
+    for bad in ("3,x", "", "4,4"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            _seed_list(bad)
