@@ -9,7 +9,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from flightcore.config import ScenarioError, build_dataclass, merge_tables, read_toml
+from flightcore.config import ScenarioError, build_dataclass, check_ranges, merge_tables, read_toml
 
 CONFIG_PACKAGE = "companion.configs"
 
@@ -169,9 +169,7 @@ class SupervisorParams:
                         ("lag_ok_s", "lag_bad_s")):
             if not getattr(self, bad) > getattr(self, ok) >= 0.0:
                 raise ValueError(f"need 0 <= {ok} < {bad}, got {getattr(self, ok)}, {getattr(self, bad)}")
-        for name in ("fade_down_s", "fade_up_s", "baseline_window_s", "peak_window_s", "max_step_s"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        check_ranges(self, positive=("fade_down_s", "fade_up_s", "baseline_window_s", "peak_window_s", "max_step_s"))
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,8 @@ from companion.failsafe import FailsafeParams
 from companion.flightlog import PreviousRun, StartRecord
 from companion.model import CompanionConfig, load_config
 from companion.pipeline import make_law
-from flightcore.missionfile import Mission, load_mission
+from flightcore.missionfile import load_mission
+from flightcore.missionitems import Mission
 from flightcore.trajectory import MinJerkLine, Trajectory
 from flightcore.wire.protocol import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID
 

@@ -17,7 +17,7 @@ distributed:
     memory:
       monitor-interval: 1000ms   # default 100 ms: the worker's RSS read every 100 ms
   nanny:
-    pre-spawn-environ:   # default also sets MALLOC_TRIM_THRESHOLD_=65536, which made flights ~25 % slower
+    pre-spawn-environ:   # one BLAS thread per flight; the default also sets MALLOC_TRIM_THRESHOLD_=65536 (~25 % slower)
       OMP_NUM_THREADS: 1
       MKL_NUM_THREADS: 1
       OPENBLAS_NUM_THREADS: 1

@@ -27,8 +27,6 @@ DASK_CONFIG = Path(__file__).with_name("dask.yaml")
 """Worker settings for long CPU-bound tasks (why each: the file's comments)."""
 SPEC_COPY = "campaign.json"
 PROGRESS_PERIOD_S = 1.0
-WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-"""One thread per flight: BLAS threads would fight over the cores the workers already share out."""
 
 
 def flights(spec: CampaignSpec) -> list[Flight]:
@@ -58,7 +56,6 @@ def apply_worker_config() -> None:
 def local_cluster(workers: int | None) -> LocalCluster:
     """One single-threaded worker process per core (or ``workers``), with the campaign's worker settings."""
     n = workers or max(1, os.cpu_count() or 1)
-    os.environ.update({k: os.environ.get(k, v) for k, v in WORKER_ENV.items()})
     apply_worker_config()
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
 
