@@ -59,7 +59,7 @@ def finite_samples(tel: Telemetry) -> bool:
     vals = (*tel.pos_m, *tel.vel_m_s, *tel.att_rad, tel.thrust_n)
     if math.isfinite(tel.accel_t_s):
         vals = (*vals, *tel.accel_m_s2)
-    return all(math.isfinite(v) for v in vals)
+    return all(map(math.isfinite, vals))
 
 
 def vertical_inputs(tel: Telemetry, g_m_s2: float) -> tuple[float, float]:

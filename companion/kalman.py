@@ -1,9 +1,9 @@
 """The payload Kalman filter: [z, vz, z_p, vz_p, F_gust] from position, velocity, IMU, attitude and thrust.
 
 ``KalmanBank`` is the textbook filter on small dense arrays (predict; update in Joseph form, as filterpy's
-``KalmanFilter``), several filters of one model stepped in one set of NumPy calls. Measured on the 5-state,
-two-filter estimator: 29 us per frame against 50 us for two filterpy filters (NumPy's per-call overhead, not
-arithmetic, dominates 5x5 arrays), so filterpy is no longer used.
+``KalmanFilter``), several filters of one model stepped together. Its two steps are compiled with numba
+(``cache=True``): on 5x5 arrays NumPy's per-call overhead, not arithmetic, dominated (29 us per frame for the
+two-filter bank in NumPy calls, against 50 us for two filterpy filters before that).
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from companion.estimators import DT_KEY_SCALE, MIN_DT_S, Estimate, finite_samples, known_inputs, vertical_inputs
 from companion.filters import GustGate, LowPass
@@ -19,23 +20,87 @@ from companion.model import KalmanParams, NominalModel
 from flightcore.records import Telemetry
 
 GUST_FORCE_INIT_STD_N = 5.0
+ROW_POS, ROW_VEL, ROW_NET = range(3)
+"""Measurement kinds: height, vertical velocity, net vertical force on the UAV (``kalman_model``'s H_N)."""
+
+
+@njit(cache=True, inline="always")
+def _mm(a, b):  # noqa: ANN001, ANN202
+    """a @ b as plain loops: on 5x5 arrays a BLAS call costs more than its arithmetic."""
+    p, q = a.shape
+    r = b.shape[1]
+    out = np.zeros((p, r))
+    for i in range(p):
+        for k in range(q):
+            aik = a[i, k]
+            for j in range(r):
+                out[i, j] += aik * b[k, j]
+    return out
+
+
+@njit(cache=True)
+def _mv(a, v):  # noqa: ANN001, ANN202
+    """a @ v (matrix times vector) as plain loops."""
+    p, q = a.shape
+    out = np.zeros(p)
+    for i in range(p):
+        acc = 0.0
+        for k in range(q):
+            acc += a[i, k] * v[k]
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def _predict(x, P, F, B, u, Q):  # noqa: ANN001, ANN202, N803
+    """x_j <- F x_j + B u and P_j <- F P_j F^T + Q_j for every filter j of the bank (in place)."""
+    bu = _mv(B, u)
+    for j in range(x.shape[0]):
+        x[j] = _mv(F, x[j]) + bu
+        P[j] = _mm(_mm(F, P[j]), F.T) + Q[j]
+
+
+@njit(cache=True)
+def _update(x, P, z, R, H, eye):  # noqa: ANN001, ANN202, N803
+    """Joseph-form update of every filter with measurement z (m,) of rows H (m, n) and covariance R (m, m), in
+    place; returns the innovations (size, m), the inverses of their covariances (size, m, m) and the normalised
+    innovations squared y^T S^-1 y (size,)."""
+    size = x.shape[0]
+    m = z.shape[0]
+    ys = np.empty((size, m))
+    sis = np.empty((size, m, m))
+    nis = np.empty(size)
+    for j in range(size):
+        y = z - _mv(H, x[j])
+        pht = _mm(P[j], H.T)
+        si = np.linalg.inv(_mm(H, pht) + R)
+        k = _mm(pht, si)
+        x[j] = x[j] + _mv(k, y)
+        i_kh = eye - _mm(k, H)
+        P[j] = _mm(_mm(i_kh, P[j]), i_kh.T) + _mm(_mm(k, R), k.T)
+        ys[j] = y
+        sis[j] = si
+        nis[j] = y @ _mv(si, y)
+    return ys, sis, nis
 
 
 class KalmanBank:
     """``size`` linear Kalman filters sharing their model (F, B, H, R) but not their process noise Q, stepped
     together: x' = F x + B u + w (cov Q_j), z = H x + v (cov R). ``x`` (size, n), ``P`` (size, n, n).
 
-    After ``update``: ``y`` (size, m) the innovations, ``SI`` (size, m, m) the inverses of their covariances.
+    After ``update``: ``y`` (size, m) the innovations, ``SI`` (size, m, m) the inverses of their covariances,
+    ``nis`` (size,) the normalised innovations squared.
     The update is in Joseph form, as filterpy's ``KalmanFilter``.
     """
 
-    __slots__ = ("x", "P", "y", "SI", "_eye")
+    __slots__ = ("x", "P", "y", "SI", "nis", "_eye")
 
     def __init__(self, size: int, n: int) -> None:
         self.x = np.zeros((size, n))
         self.P = np.broadcast_to(np.eye(n), (size, n, n)).copy()
         self.y = np.zeros((size, 0))
         self.SI = np.zeros((size, 0, 0))
+        self.nis = np.zeros(size)
         self._eye = np.eye(n)
 
     @property
@@ -43,17 +108,10 @@ class KalmanBank:
         return self.x.shape[0]
 
     def predict(self, F: np.ndarray, B: np.ndarray, u: np.ndarray, Q: np.ndarray) -> None:  # noqa: N803
-        self.x = self.x @ F.T + B @ u
-        self.P = (F @ self.P) @ F.T + Q
+        _predict(self.x, self.P, F, B, u, Q)
 
     def update(self, z: np.ndarray, R: np.ndarray, H: np.ndarray) -> None:  # noqa: N803
-        self.y = z - self.x @ H.T
-        pht = self.P @ H.T
-        self.SI = np.linalg.inv(H @ pht + R)
-        k = pht @ self.SI
-        self.x = self.x + (k @ self.y[:, :, None])[:, :, 0]
-        i_kh = self._eye - k @ H
-        self.P = (i_kh @ self.P) @ np.swapaxes(i_kh, 1, 2) + (k @ R) @ np.swapaxes(k, 1, 2)
+        self.y, self.SI, self.nis = _update(self.x, self.P, z, R, H, self._eye)
 
 
 def kalman_model(model: NominalModel, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -142,6 +200,7 @@ class PayloadKalman:
         self.restarts = 0
         """Restarts on a jump in the samples' time of more than ``max_gap_s`` (a link gap, a reboot, garbage)."""
         self._cache: dict[int, tuple[np.ndarray, ...]] = {}
+        self._row_cache: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
         self._e = np.eye(n)
         self._t = -math.inf
         self._u = known_inputs(0.0, 0.0)
@@ -162,7 +221,8 @@ class PayloadKalman:
             if len(cache) > 4096:
                 cache.clear()
             each = [_discretise(self.A, self.B, qc, key / DT_KEY_SCALE) for qc in self.Qcs]
-            mats = cache[key] = (each[0][0], each[0][1], np.stack([e[2] for e in each]))
+            phi, gam = np.ascontiguousarray(each[0][0]), np.ascontiguousarray(each[0][1])
+            mats = cache[key] = (phi, gam, np.stack([e[2] for e in each]))
         return mats
 
     def _start(self, tel: Telemetry) -> None:
@@ -193,10 +253,20 @@ class PayloadKalman:
             self.bank.predict(phi, gam, self._u, qd)
             self._t = t
 
+    def _rows(self, kinds: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The measurement rows H and noise covariance R of a group of samples of these kinds (cached)."""
+        hr = self._row_cache.get(kinds)
+        if hr is None:
+            p, m = self.p, self.model
+            rows = {ROW_POS: self._e[0], ROW_VEL: self._e[1], ROW_NET: self.H_net}
+            var = {ROW_POS: p.pos_std_m**2, ROW_VEL: p.vel_std_m_s**2,
+                   ROW_NET: (m.uav_mass_kg * p.accel_std_m_s2) ** 2}
+            hr = self._row_cache[kinds] = (np.array([rows[k] for k in kinds]), np.diag([var[k] for k in kinds]))
+        return hr
+
     def _update(self, y: np.ndarray, r_mat: np.ndarray, h: np.ndarray) -> None:
         self.bank.update(y, r_mat, h)
-        innov = self.bank.y[0]
-        self.nis = float(innov @ self.bank.SI[0] @ innov)
+        self.nis = float(self.bank.nis[0])
 
     def _blend(self, t_s: float) -> np.ndarray:
         """The state estimate: the gust filter's in a gust, the calm filter's in calm air, weighted by the gust
@@ -228,24 +298,24 @@ class PayloadKalman:
             self._start(tel)
         u_now, a_z = vertical_inputs(tel, self.model.g_m_s2)
         p = self.p
-        rows: list[tuple[float, np.ndarray, float, float]] = []  # (t, H row, y - offset, variance)
+        seen = self._seen
+        rows: list[tuple[float, int, float]] = []  # (t, measurement kind ROW_POS/VEL/NET, y - offset)
         for key, ts in (("pos", tel.pos_t_s), ("vel", tel.vel_t_s), ("acc", tel.accel_t_s)):
-            if ts < self._seen[key] - MIN_DT_S:  # older than what we already used: arrived out of order
+            if ts < seen[key] - MIN_DT_S:  # older than what we already used: arrived out of order
                 self.late_samples += 1
-        if tel.pos_t_s > self._seen["pos"]:
-            self._seen["pos"] = tel.pos_t_s
-            rows.append((tel.pos_t_s, self._e[0], tel.pos_m[2], p.pos_std_m**2))
-        if tel.vel_t_s > self._seen["vel"]:
-            self._seen["vel"] = tel.vel_t_s
-            rows.append((tel.vel_t_s, self._e[1], tel.vel_m_s[2], p.vel_std_m_s**2))
+        if tel.pos_t_s > seen["pos"]:
+            seen["pos"] = tel.pos_t_s
+            rows.append((tel.pos_t_s, ROW_POS, tel.pos_m[2]))
+        if tel.vel_t_s > seen["vel"]:
+            seen["vel"] = tel.vel_t_s
+            rows.append((tel.vel_t_s, ROW_VEL, tel.vel_m_s[2]))
         m = self.model
         vz = tel.vel_m_s[2]
-        if math.isfinite(tel.accel_t_s) and tel.accel_t_s > self._seen["acc"]:
-            self._seen["acc"] = tel.accel_t_s
+        if math.isfinite(tel.accel_t_s) and tel.accel_t_s > seen["acc"]:
+            seen["acc"] = tel.accel_t_s
             kd_u, _ = m.drag_k
             net = u_now - m.uav_mass_kg * (a_z + m.g_m_s2) - kd_u * vz * abs(vz)
-            var = (m.uav_mass_kg * p.accel_std_m_s2) ** 2
-            rows.append((tel.accel_t_s, self.H_net, net + m.stiffness_n_m * m.rest_length_m, var))
+            rows.append((tel.accel_t_s, ROW_NET, net + m.stiffness_n_m * m.rest_length_m))
         t_ref = min(tel.pos_t_s, tel.vel_t_s)
         kept = [r for r in rows if abs(r[0] - t_ref) <= p.max_gap_s]  # a sample far from its frame's: garbage
         self.rejected_samples += len(rows) - len(kept)
@@ -259,10 +329,8 @@ class PayloadKalman:
                 self.late_samples += len(group)
                 continue
             self._predict_to(t)
-            h = np.array([r[1] for r in group])
-            y = np.array([r[2] for r in group])
-            r_mat = np.diag([r[3] for r in group])
-            self._update(y, r_mat, h)
+            h, r_mat = self._rows(tuple(r[1] for r in group))
+            self._update(np.array([r[2] for r in group]), r_mat, h)
             if self.nis > p.innovation_gate:
                 self.outliers += 1
         if math.isfinite(tel.accel_t_s):
@@ -272,16 +340,7 @@ class PayloadKalman:
         lag = tel.t_s - self._t
         if MIN_DT_S < lag <= p.max_gap_s:
             phi, gam, _ = self._mats(lag)
-            x = phi @ x + gam @ self._u
-        fs = m.stiffness_n_m * (x[0] - x[2] - m.rest_length_m) + m.damping_n_s_m * (x[1] - x[3])
-        return Estimate(
-            tel.t_s,
-            float(x[2]),
-            float(x[3]),
-            float(x[0]),
-            float(x[1]),
-            float(x[4]),
-            float(fs),
-            self.nis,
-            gust_weight=self.gust_weight,
-        )
+            x = _mv(phi, x) + _mv(gam, self._u)
+        z, vz, zp, vzp, f_gust = x.tolist()[:5]
+        fs = m.stiffness_n_m * (z - zp - m.rest_length_m) + m.damping_n_s_m * (vz - vzp)
+        return Estimate(tel.t_s, zp, vzp, z, vz, f_gust, fs, self.nis, gust_weight=self.gust_weight)

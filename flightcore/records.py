@@ -56,4 +56,4 @@ class Target:
 
     def is_finite(self) -> bool:
         vals = (*self.pos_m, *self.vel_m_s, *self.acc_m_s2, self.yaw_rad, self.yaw_rate_rad_s)
-        return all(math.isfinite(v) for v in vals)
+        return all(map(math.isfinite, vals))

@@ -5,6 +5,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 
+def filter_step(
+    x: float, dx: float, u: float, omega_rad_s: float, zeta: float, dt: float
+) -> tuple[float, float, float]:
+    """One step of x'' = w^2 (u - x) - 2 zeta w x' (semi-implicit Euler, exact enough for omega dt << 1):
+    the new (x, x', x''). Plain arithmetic, so the SITL's autopilot runs this same function compiled."""
+    ddx = omega_rad_s * omega_rad_s * (u - x) - 2.0 * zeta * omega_rad_s * dx
+    dx = dx + ddx * dt
+    return x + dx * dt, dx, ddx
+
+
 @dataclass(slots=True)
 class CommandFilter:
     """Second-order filter x'' = w^2 (u - x) - 2 zeta w x' giving a smooth command and its two derivatives."""
@@ -16,11 +26,8 @@ class CommandFilter:
     ddx: float = 0.0
 
     def update(self, u: float, dt: float) -> tuple[float, float, float]:
-        """Advance by dt (s) toward u (semi-implicit Euler, exact enough for omega dt << 1)."""
-        w = self.omega_rad_s
-        self.ddx = w * w * (u - self.x) - 2.0 * self.zeta * w * self.dx
-        self.dx += self.ddx * dt
-        self.x += self.dx * dt
+        """Advance by dt (s) toward u (``filter_step``)."""
+        self.x, self.dx, self.ddx = filter_step(self.x, self.dx, u, self.omega_rad_s, self.zeta, dt)
         return self.x, self.dx, self.ddx
 
     def reset(self, x: float) -> None:

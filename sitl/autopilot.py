@@ -9,6 +9,10 @@ derivatives are fed forward: with them the inner loop tracks exactly when the mo
 
 The target is what GUIDED holds: position, velocity and acceleration, propagated forward in time between
 updates as ArduCopter does. Pure code: state is the command filters and the held target; time is passed in.
+
+The control step runs 50,000 times a flight, so it is one kernel compiled with numba (``cache=True``), calling
+the command filter (``flightcore.shaping.filter_step``) and ``flightcore.frames.wrap_pi`` compiled from their
+only source; there is no plain-Python copy of it.
 """
 
 from __future__ import annotations
@@ -16,22 +20,63 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+from numba import njit
+
 from flightcore.frames import wrap_pi
 from flightcore.records import Target
-from flightcore.shaping import CommandFilter
+from flightcore.shaping import filter_step
 from sitl.params import AutopilotParams, PlantParams, SmcAxisGains
-from sitl.plant import IP, IPHI, IPSI, IQ, IR, ITHETA, IVX, IVY, IVZ, IX, IY, IZ, State
+from sitl.plant import IPHI, IPSI, ITHETA, IX, IY, IZ, State
+
+_wrap_pi = njit(inline="always")(wrap_pi)
+_filter_step = njit(inline="always")(filter_step)
+THRUST_FLOOR_N = 1e-3
+"""The collective thrust command never goes below this (the tilt division stays finite)."""
 
 
+@njit(cache=True, inline="always")
 def sat(x: float) -> float:
     """Unit saturation: x clipped to [-1, 1]."""
     return -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
 
 
-def smc_accel(g: SmcAxisGains, boundary: float, e: float, de: float, dd_ref: float) -> float:
-    """Acceleration that makes the sliding surface of one axis obey the reaching law."""
-    s = g.lam * e + de
-    return dd_ref + g.lam * de + g.eta * s + g.eps * sat(s / boundary)
+@njit(cache=True, inline="always")
+def smc_accel(lam: float, eta: float, eps: float, boundary: float, e: float, de: float, dd_ref: float) -> float:
+    """Acceleration that makes the sliding surface s = lam e + de of one axis obey the reaching law."""
+    s = lam * e + de
+    return dd_ref + lam * de + eta * s + eps * sat(s / boundary)
+
+
+@njit(cache=True)
+def propagate(tgt, t_set_s: float, t_s: float):  # noqa: ANN001, ANN201
+    """Position, velocity and acceleration at t_s (s) of a target (px, py, pz, vx, vy, vz, ax, ay, az, yaw,
+    yaw_rate) set at t_set_s: constant acceleration from then on (never backwards)."""
+    tau = max(0.0, t_s - t_set_s)
+    h = 0.5 * tau * tau
+    return (
+        (tgt[0] + tgt[3] * tau + tgt[6] * h, tgt[1] + tgt[4] * tau + tgt[7] * h, tgt[2] + tgt[5] * tau + tgt[8] * h),
+        (tgt[3] + tgt[6] * tau, tgt[4] + tgt[7] * tau, tgt[5] + tgt[8] * tau),
+        (tgt[6], tgt[7], tgt[8]),
+    )
+
+
+@njit(cache=True)
+def propagate_series(tgt, t_set_s, t_s):  # noqa: ANN001, ANN201
+    """``propagate`` at each row: targets (N, 11) set at t_set_s (N,), evaluated at t_s (N,) -> (N, 9) of
+    position, velocity and acceleration."""
+    out = np.empty((t_s.shape[0], 9))
+    for i in range(t_s.shape[0]):
+        pos, vel, acc = propagate(tgt[i], t_set_s[i], t_s[i])
+        out[i, 0], out[i, 1], out[i, 2] = pos
+        out[i, 3], out[i, 4], out[i, 5] = vel
+        out[i, 6], out[i, 7], out[i, 8] = acc
+    return out
+
+
+def target_tuple(t: Target) -> tuple[float, ...]:
+    """A target as the flat tuple the compiled kernels read."""
+    return (*t.pos_m, *t.vel_m_s, *t.acc_m_s2, t.yaw_rad, t.yaw_rate_rad_s)
 
 
 @dataclass(slots=True)
@@ -40,17 +85,54 @@ class HeldTarget:
 
     target: Target
     t_set_s: float
+    flat: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.flat = target_tuple(self.target)
 
     def at(
         self, t_s: float
     ) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, ...]]:
         """Position, velocity and acceleration of the held target at time t_s."""
-        tau = max(0.0, t_s - self.t_set_s)
-        p, v, a = self.target.pos_m, self.target.vel_m_s, self.target.acc_m_s2
-        h = 0.5 * tau * tau
-        pos = (p[0] + v[0] * tau + a[0] * h, p[1] + v[1] * tau + a[1] * h, p[2] + v[2] * tau + a[2] * h)
-        vel = (v[0] + a[0] * tau, v[1] + a[1] * tau, v[2] + a[2] * tau)
-        return pos, vel, a
+        return propagate(self.flat, self.t_set_s, t_s)
+
+
+@njit(cache=True)
+def _smc_step(t_s, s, tgt, t_set_s, filt, k):  # noqa: ANN001, ANN202, PLR0914
+    """One control step: (U1, U2, U3, U4), the command filters' new state and the attitude command.
+
+    ``filt`` holds (x, x', x'') of the roll, pitch and yaw command filters; ``k`` the constants of
+    ``Autopilot._constants``."""
+    (xl, xe, xs, yl, ye, ys, zl, ze, zs, pl, pe, pe2, tl, te, ts, sl, se, ss, bp, ba, tmax, cos_tmax, m_tilde, g,
+     lean_floor, ix, iy, iz, w, zeta, dt) = k  # fmt: skip
+    _, _, _, ph, th, ps, _, svx, svy, svz, pr, q, r, _ = s
+    pos, vel, acc = propagate(tgt, t_set_s, t_s)
+    ax = smc_accel(xl, xe, xs, bp, pos[0] - s[0], vel[0] - svx, acc[0])
+    ay = smc_accel(yl, ye, ys, bp, pos[1] - s[1], vel[1] - svy, acc[1])
+    az = smc_accel(zl, ze, zs, bp, pos[2] - s[2], vel[2] - svz, acc[2])
+    tilt = max(math.cos(ph) * math.cos(th), cos_tmax)
+    u1 = m_tilde * (az + g) / tilt
+    u1 = max(u1, THRUST_FLOOR_N)
+    u_lean = max(u1, lean_floor)
+    ux = m_tilde * ax / u_lean
+    uy = m_tilde * ay / u_lean
+    cps, sps = math.cos(ps), math.sin(ps)
+    phi_d = math.asin(sat(ux * sps - uy * cps))
+    phi_d = max(-tmax, min(tmax, phi_d))
+    theta_d = math.asin(sat((ux * cps + uy * sps) / math.cos(phi_d)))
+    theta_d = max(-tmax, min(tmax, theta_d))
+    yaw_d = ps + _wrap_pi(tgt[9] + tgt[10] * max(0.0, t_s - t_set_s) - ps)
+    phc, dphc, ddphc = _filter_step(filt[0], filt[1], phi_d, w, zeta, dt)
+    thc, dthc, ddthc = _filter_step(filt[3], filt[4], theta_d, w, zeta, dt)
+    psc, dpsc, ddpsc = _filter_step(ps + _wrap_pi(filt[6] - ps), filt[7], yaw_d, w, zeta, dt)
+    u2 = ix * smc_accel(pl, pe, pe2, ba, phc - ph, dphc - pr, ddphc) - (iy - iz) * q * r
+    u3 = iy * smc_accel(tl, te, ts, ba, thc - th, dthc - q, ddthc) - (iz - ix) * r * pr
+    u4 = iz * smc_accel(sl, se, ss, ba, _wrap_pi(psc - ps), dpsc - r, ddpsc) - (ix - iy) * pr * q
+    return (u1, u2, u3, u4), (phc, dphc, ddphc, thc, dthc, ddthc, psc, dpsc, ddpsc), (phc, thc, psc)
+
+
+def _gains(g: SmcAxisGains) -> tuple[float, float, float]:
+    return g.lam, g.eta, g.eps
 
 
 class Autopilot:
@@ -63,14 +145,20 @@ class Autopilot:
         self.m_tilde = params.total_mass_kg or (plant.body.mass_kg + plant.payload.mass_kg)
         self.lean_floor_n = params.lean_thrust_floor_ratio * self.m_tilde * plant.body.g_m_s2
         self.ix, self.iy, self.iz = plant.body.ixx_kg_m2, plant.body.iyy_kg_m2, plant.body.izz_kg_m2
-        w, z = params.cmd_filter_omega_rad_s, params.cmd_filter_zeta
-        self.f_phi = CommandFilter(w, z, initial_state[IPHI])
-        self.f_theta = CommandFilter(w, z, initial_state[ITHETA])
-        self.f_psi = CommandFilter(w, z, initial_state[IPSI])
+        self._k = self._constants()
+        self._filt: tuple[float, ...] = ()
+        self.reset_attitude_filters(initial_state)
         pos = (initial_state[IX], initial_state[IY], initial_state[IZ])
         self.held = HeldTarget(Target(pos_m=pos, yaw_rad=initial_state[IPSI]), 0.0)
         self.last_thrust_n = self.m_tilde * self.g
         self.last_att_cmd: tuple[float, float, float] = (0.0, 0.0, initial_state[IPSI])
+
+    def _constants(self) -> tuple[float, ...]:
+        p = self.p
+        return (*_gains(p.x), *_gains(p.y), *_gains(p.z), *_gains(p.phi), *_gains(p.theta), *_gains(p.psi),
+                p.boundary_pos_m_s, p.boundary_att_rad_s, p.tilt_max_rad, math.cos(p.tilt_max_rad), self.m_tilde,
+                self.g, self.lean_floor_n, self.ix, self.iy, self.iz, p.cmd_filter_omega_rad_s, p.cmd_filter_zeta,
+                self.dt_s)
 
     def set_target(self, target: Target, t_s: float) -> None:
         """Hold a new target from time t_s (s). The caller validates it; here it must be finite."""
@@ -78,43 +166,11 @@ class Autopilot:
 
     def reset_attitude_filters(self, s: State) -> None:
         """Re-seed the command filters at the current attitude (e.g. on arming)."""
-        self.f_phi.reset(s[IPHI])
-        self.f_theta.reset(s[ITHETA])
-        self.f_psi.reset(s[IPSI])
+        self._filt = (s[IPHI], 0.0, 0.0, s[ITHETA], 0.0, 0.0, s[IPSI], 0.0, 0.0)
 
     def update(self, t_s: float, s: State) -> tuple[float, float, float, float]:
         """One control step at time t_s for state s: returns thrust (N) and body torques (N m)."""
-        p = self.p
-        pos, vel, acc = self.held.at(t_s)
-        bp = p.boundary_pos_m_s
-        ax = smc_accel(p.x, bp, pos[0] - s[IX], vel[0] - s[IVX], acc[0])
-        ay = smc_accel(p.y, bp, pos[1] - s[IY], vel[1] - s[IVY], acc[1])
-        az = smc_accel(p.z, bp, pos[2] - s[IZ], vel[2] - s[IVZ], acc[2])
-        ph, th, ps = s[IPHI], s[ITHETA], s[IPSI]
-        tilt = max(math.cos(ph) * math.cos(th), math.cos(p.tilt_max_rad))
-        u1 = self.m_tilde * (az + self.g) / tilt
-        u1 = max(u1, 1e-3)
-        u_lean = max(u1, self.lean_floor_n)
-        ux = self.m_tilde * ax / u_lean
-        uy = self.m_tilde * ay / u_lean
-        cps, sps = math.cos(ps), math.sin(ps)
-        tmax = p.tilt_max_rad
-        phi_d = math.asin(sat(ux * sps - uy * cps))
-        phi_d = max(-tmax, min(tmax, phi_d))
-        theta_d = math.asin(sat((ux * cps + uy * sps) / math.cos(phi_d)))
-        theta_d = max(-tmax, min(tmax, theta_d))
-        tgt = self.held.target
-        yaw_d = ps + wrap_pi(tgt.yaw_rad + tgt.yaw_rate_rad_s * max(0.0, t_s - self.held.t_set_s) - ps)
-        dt = self.dt_s
-        phc, dphc, ddphc = self.f_phi.update(phi_d, dt)
-        thc, dthc, ddthc = self.f_theta.update(theta_d, dt)
-        self.f_psi.x = ps + wrap_pi(self.f_psi.x - ps)
-        psc, dpsc, ddpsc = self.f_psi.update(yaw_d, dt)
-        self.last_att_cmd = (phc, thc, psc)
-        ba = p.boundary_att_rad_s
-        q, r, pr = s[IQ], s[IR], s[IP]
-        u2 = self.ix * smc_accel(p.phi, ba, phc - ph, dphc - pr, ddphc) - (self.iy - self.iz) * q * r
-        u3 = self.iy * smc_accel(p.theta, ba, thc - th, dthc - q, ddthc) - (self.iz - self.ix) * r * pr
-        u4 = self.iz * smc_accel(p.psi, ba, wrap_pi(psc - ps), dpsc - r, ddpsc) - (self.ix - self.iy) * pr * q
-        self.last_thrust_n = u1
-        return u1, u2, u3, u4
+        held = self.held
+        u, self._filt, self.last_att_cmd = _smc_step(t_s, tuple(s), held.flat, held.t_set_s, self._filt, self._k)
+        self.last_thrust_n = u[0]
+        return u

@@ -18,6 +18,7 @@ from functools import cached_property
 import numpy as np
 import scipy.linalg
 import scipy.signal
+from numba import njit
 
 from sitl.params import GustParams
 
@@ -246,17 +247,20 @@ def gust_envelope(t_s: np.ndarray, t_on_s: float, t_off_s: float, ramp_s: float)
     return np.where(inside, 0.5 * (1.0 - np.cos(math.pi * frac)), 0.0)
 
 
-@dataclass(frozen=True)
-class _Interp:
-    """Flat Python lists for cheap linear interpolation (filled on the first ``wind_at`` call)."""
-
-    x: list[float]
-    y: list[float]
-    z: list[float]
-    inv_dt: float
-    last: int
-    first_value: tuple[float, float, float]
-    last_value: tuple[float, float, float]
+@njit(cache=True)
+def wind_interp(t_s, x, y, z, inv_dt):  # noqa: ANN001, ANN201
+    """Linear interpolation at ``t_s`` (s) of the air velocity sampled every ``1 / inv_dt`` s in the 1-D
+    arrays x, y, z (m/s), constant beyond their ends. Compiled: the physics reads it every step."""
+    pos = t_s * inv_dt
+    if pos <= 0.0:
+        return (x[0], y[0], z[0])
+    i = int(pos)
+    last = x.shape[0] - 1
+    if i >= last:
+        return (x[last], y[last], z[last])
+    f = pos - i
+    x0, y0, z0 = x[i], y[i], z[i]
+    return (x0 + f * (x[i + 1] - x0), y0 + f * (y[i + 1] - y0), z0 + f * (z[i + 1] - z0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -276,36 +280,16 @@ class GustSeries:
     """None when the gust is disabled."""
 
     @cached_property
-    def _interp(self) -> _Interp:
+    def table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(x, y, z, 1 / dt_s): the wind's components as contiguous arrays, the arguments of ``wind_interp``."""
         w = self.wind_m_s
-        first = (float(w[0, 0]), float(w[0, 1]), float(w[0, 2]))
-        lastv = (float(w[-1, 0]), float(w[-1, 1]), float(w[-1, 2]))
-        return _Interp(
-            x=w[:, 0].tolist(),
-            y=w[:, 1].tolist(),
-            z=w[:, 2].tolist(),
-            inv_dt=1.0 / self.dt_s,
-            last=w.shape[0] - 1,
-            first_value=first,
-            last_value=lastv,
-        )
+        return (np.ascontiguousarray(w[:, 0]), np.ascontiguousarray(w[:, 1]), np.ascontiguousarray(w[:, 2]),
+                1.0 / self.dt_s)
 
     def wind_at(self, t_s: float) -> tuple[float, float, float]:
-        """World-frame air velocity (m/s; x north, y west, z up) at ``t_s`` (s), linear between grid points.
-
-        Constant beyond the ends of the record. Plain float arithmetic: this is called every physics step.
-        """
-        it = self._interp
-        pos = t_s * it.inv_dt
-        if pos <= 0.0:
-            return it.first_value
-        i = int(pos)
-        if i >= it.last:
-            return it.last_value
-        f = pos - i
-        x, y, z = it.x, it.y, it.z
-        x0, y0, z0 = x[i], y[i], z[i]
-        return (x0 + f * (x[i + 1] - x0), y0 + f * (y[i + 1] - y0), z0 + f * (z[i + 1] - z0))
+        """World-frame air velocity (m/s; x north, y west, z up) at ``t_s`` (s), linear between grid points,
+        constant beyond the ends of the record (``wind_interp``)."""
+        return wind_interp(t_s, *self.table)
 
 
 def _axis_rng(seed: int, axis_index: int) -> np.random.Generator:

@@ -17,8 +17,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 from numba import njit
 
+from sitl.dryden import wind_interp
 from sitl.params import PlantParams
 
 N_STATE = 14
@@ -75,16 +77,26 @@ class PlantConstants:
         )
 
 
+@njit(cache=True, inline="always")
+def _tension(z, zp, vz, vzp, kp, cp, lb, cord):  # noqa: ANN001, ANN202
+    stretch = z - zp - lb
+    f = kp * stretch + cp * (vz - vzp)
+    if cord and (stretch <= 0.0 or f < 0.0):
+        return 0.0
+    return f
+
+
+@njit(cache=True)
+def _tension_of(z, zp, vz, vzp, kp, cp, lb, cord):  # noqa: ANN001, ANN202
+    return _tension(z, zp, vz, vzp, kp, cp, lb, cord)
+
+
 def spring_tension(c: PlantConstants, z: float, zp: float, vz: float, vzp: float) -> float:
     """Attachment tension f_s (N, positive pulls the bodies together): k_p stretch + c_p stretch rate.
 
     With an elastic cord the tension is zero while the cord is slack and never negative.
     """
-    stretch = z - zp - c.lb
-    f = c.kp * stretch + c.cp * (vz - vzp)
-    if c.cord and (stretch <= 0.0 or f < 0.0):
-        return 0.0
-    return f
+    return _tension_of(z, zp, vz, vzp, c.kp, c.cp, c.lb, c.cord)
 
 
 def derivative(
@@ -114,10 +126,7 @@ def _accel(z, ph, th, ps, zp, vx, vy, vz, p, q, r, vzp, u1, u2, u3, u4, wx, wy, 
     m, mp, mt, g, ix, iy, iz, kp, cp, lb, cord, kxy, kz, kzp = c
     cph, sph, cth, sth = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th)
     cps, sps = math.cos(ps), math.sin(ps)
-    stretch = z - zp - lb
-    fs = kp * stretch + cp * (vz - vzp)
-    if cord and (stretch <= 0.0 or fs < 0.0):
-        fs = 0.0
+    fs = _tension(z, zp, vz, vzp, kp, cp, lb, cord)
     rx, ry, rz, rzp = vx - wx, vy - wy, vz - wz, vzp - wz
     return (
         (u1 * (cph * sth * cps + sps * sph) - kxy * rx * abs(rx)) / mt,
@@ -134,6 +143,22 @@ def _accel(z, ph, th, ps, zp, vx, vy, vz, p, q, r, vzp, u1, u2, u3, u4, wx, wy, 
 def _accel_of(s, u1, u2, u3, u4, wx, wy, wz, c):  # noqa: ANN001, ANN202
     _, _, z, ph, th, ps, zp, vx, vy, vz, p, q, r, vzp = s
     return _accel(z, ph, th, ps, zp, vx, vy, vz, p, q, r, vzp, u1, u2, u3, u4, wx, wy, wz, c)
+
+
+@njit(cache=True)
+def truth_series(states, u, wind, c):  # noqa: ANN001, ANN201
+    """Payload acceleration (m/s^2) and attachment tension (N) at each row of logged states (N, 14), actuators
+    (N, 4) and air (N, 3): what ``_accel`` and ``spring_tension`` give row by row, in one call."""
+    n = states.shape[0]
+    azp = np.empty(n)
+    tension = np.empty(n)
+    for i in range(n):
+        s = states[i]
+        a = _accel(s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13],
+                   u[i, 0], u[i, 1], u[i, 2], u[i, 3], wind[i, 0], wind[i, 1], wind[i, 2], c)  # fmt: skip
+        azp[i] = a[6]
+        tension[i] = _tension(s[2], s[6], s[9], s[13], c[7], c[8], c[9], c[10])
+    return azp, tension
 
 
 @njit(cache=True)
@@ -234,8 +259,54 @@ def mechanical_energy_j(c: PlantConstants, s: State) -> float:
     return kin + rot + c.g * (c.m * s[IZ] + c.mp * s[IZP]) + spring
 
 
+@njit(cache=True, inline="always")
 def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
+
+
+@njit(cache=True)
+def _saturate(u, lim):  # noqa: ANN001, ANN202
+    """Thrust and torques clipped to ``lim`` = (thrust min, thrust max, roll/pitch torque max, yaw torque max)."""
+    return (_clip(u[0], lim[0], lim[1]), _clip(u[1], -lim[2], lim[2]), _clip(u[2], -lim[2], lim[2]),
+            _clip(u[3], -lim[3], lim[3]))
+
+
+@njit(cache=True, inline="always")
+def _step_lagged(s, u_act, u, lag_alpha, dt, w, c, slack):  # noqa: ANN001, ANN202
+    """One physics step: the actuators move ``lag_alpha`` of the way from ``u_act`` to ``u``, then RK4 with the
+    air ``w`` held; returns the state, the actuators, whether the cord is slack and whether it just went slack."""
+    if lag_alpha < 1.0:
+        u_act = (u_act[0] + lag_alpha * (u[0] - u_act[0]), u_act[1] + lag_alpha * (u[1] - u_act[1]),
+                 u_act[2] + lag_alpha * (u[2] - u_act[2]), u_act[3] + lag_alpha * (u[3] - u_act[3]))
+    else:
+        u_act = u
+    s = _rk4(s, dt, u_act[0], u_act[1], u_act[2], u_act[3], w[0], w[1], w[2], c)
+    went_slack = False
+    if c[10]:
+        now = s[IZ] - s[IZP] - c[9] <= 0.0
+        went_slack = now and not slack
+        slack = now
+    return s, u_act, slack, went_slack
+
+
+@njit(cache=True)
+def _step_one(s, u_act, u, lag_alpha, dt, w, c, slack):  # noqa: ANN001, ANN202
+    return _step_lagged(s, u_act, u, lag_alpha, dt, w, c, slack)
+
+
+@njit(cache=True)
+def _advance(s, u_act, u_cmd, lim, lag_alpha, dt, k0, n_steps, wx, wy, wz, inv_dt, c, slack):  # noqa: ANN001, ANN202
+    """``n_steps`` physics steps from step number ``k0`` with the command ``u_cmd`` (limited to ``lim``) held
+    and the air read from the sampled wind (``wind_interp``) at each step's start: (state, actuators, last air,
+    slack, slack events)."""
+    u = _saturate(u_cmd, lim)
+    events = 0
+    w = wind_interp(k0 * dt, wx, wy, wz, inv_dt)
+    for j in range(n_steps):
+        w = wind_interp((k0 + j) * dt, wx, wy, wz, inv_dt)
+        s, u_act, slack, went = _step_lagged(s, u_act, u, lag_alpha, dt, w, c, slack)
+        events += went
+    return s, u_act, w, slack, events
 
 
 class Plant:
@@ -252,18 +323,13 @@ class Plant:
         self.u_act: tuple[float, float, float, float] = (hover, 0.0, 0.0, 0.0)
         act = params.actuator
         self._lag_alpha = 1.0 - math.exp(-self.dt_s / act.lag_s) if act.lag_s > 0.0 else 1.0
+        self._limits = (act.thrust_min_n, act.thrust_max_n, act.torque_max_rp_n_m, act.torque_max_yaw_n_m)
         self.slack_events = 0
         self._slack = False
 
     def saturate(self, u: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
         """Commanded thrust and torques clipped to the actuator limits."""
-        a = self.params.actuator
-        return (
-            _clip(u[0], a.thrust_min_n, a.thrust_max_n),
-            _clip(u[1], -a.torque_max_rp_n_m, a.torque_max_rp_n_m),
-            _clip(u[2], -a.torque_max_rp_n_m, a.torque_max_rp_n_m),
-            _clip(u[3], -a.torque_max_yaw_n_m, a.torque_max_yaw_n_m),
-        )
+        return _saturate((float(u[0]), float(u[1]), float(u[2]), float(u[3])), self._limits)
 
     def step(self, u_cmd: tuple[float, float, float, float], wind: tuple[float, float, float]) -> State:
         """Advance one physics step with the command (after limits and lag) and the air velocity held."""
@@ -274,20 +340,25 @@ class Plant:
     ) -> State:
         """``step`` for a command already within the actuator limits (``saturate``), e.g. one held over
         several physics steps."""
-        al = self._lag_alpha
-        if al < 1.0:
-            ua = self.u_act
-            target = (
-                ua[0] + al * (target[0] - ua[0]),
-                ua[1] + al * (target[1] - ua[1]),
-                ua[2] + al * (target[2] - ua[2]),
-                ua[3] + al * (target[3] - ua[3]),
-            )
-        self.u_act = target
-        self.state = _rk4(self.state, self.dt_s, *target, *wind, self._ct)
-        if self.c.cord:
-            slack = self.state[IZ] - self.state[IZP] - self.c.lb <= 0.0
-            if slack and not self._slack:
-                self.slack_events += 1
-            self._slack = slack
+        self.state, self.u_act, self._slack, went = _step_one(
+            self.state, self.u_act, tuple(map(float, target)), self._lag_alpha, self.dt_s, tuple(map(float, wind)),
+            self._ct, self._slack)
+        self.slack_events += went
         return self.state
+
+    def advance(
+        self, u_cmd: tuple[float, float, float, float], wind_table: tuple, k0: int, n_steps: int
+    ) -> tuple[float, float, float]:
+        """``n_steps`` physics steps of the command (limited here) from step ``k0``, the air read at each step
+        from ``wind_table`` (``sitl.dryden.GustSeries.table``); returns the air of the last step."""
+        self.state, self.u_act, wind, self._slack, events = _advance(
+            self.state, self.u_act, u_cmd, self._limits, self._lag_alpha, self.dt_s, k0, n_steps, *wind_table,
+            self._ct, self._slack)
+        self.slack_events += events
+        return wind
+
+    def accelerations(self, wind: tuple[float, float, float]) -> tuple[float, ...]:
+        """The 7 accelerations [ax, ay, az, dp, dq, dr, azp] now, with the actuators as they are and the air
+        ``wind`` (m/s)."""
+        u = self.u_act
+        return _accel_of(self.state, u[0], u[1], u[2], u[3], wind[0], wind[1], wind[2], self._ct)

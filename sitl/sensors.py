@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 
 from flightcore.records import Telemetry
 from sitl.params import SensorChannel, SensorParams
-from sitl.plant import IP, IPHI, IPSI, IQ, IR, ITHETA, IVX, IVY, IVZ, IX, IY, IZ, State
+from sitl.plant import IP, IPHI, IPSI, ITHETA, IVX, IX, State
 
 CHANNELS = ("position", "velocity", "attitude", "rates", "accel", "gyro", "thrust")
 TIME_EPS_S = 1e-9
+_STATE_INDEX = {"position": IX, "velocity": IVX, "attitude": IPHI, "rates": IP, "gyro": IP}
+"""Channels that read three consecutive state components, from this index."""
 _FIELDS = (
     ("position", "pos_m", "pos_t_s"),
     ("velocity", "vel_m_s", "vel_t_s"),
@@ -89,21 +91,19 @@ class SensorSuite:
             ch.next_t_s += ch.period_s
             if ch.next_t_s <= t_s:  # caller skipped ticks: resynchronise instead of bursting
                 ch.next_t_s = t_s + ch.period_s
-            if name == "position":
-                vals: tuple[float, ...] = (s[IX], s[IY], s[IZ])
-            elif name == "velocity":
-                vals = (s[IVX], s[IVY], s[IVZ])
-            elif name == "attitude":
-                vals = (s[IPHI], s[ITHETA], s[IPSI])
-            elif name in ("rates", "gyro"):
-                vals = (s[IP], s[IQ], s[IR])
+            first = _STATE_INDEX.get(name)
+            if first is not None:
+                vals: tuple[float, ...] = (s[first], s[first + 1], s[first + 2])
             elif name == "accel":
                 if acc_world is None:
                     raise ValueError("accel sample due but no acceleration given")
                 vals = specific_force_body(s, acc_world, self.g)
             else:
                 vals = (thrust_cmd_n,)
-            ch.pending.append((t_s + ch.spec.latency_s, t_s, self._corrupt(ch.spec, vals)))
+            spec = ch.spec
+            if spec.noise_std != 0.0 or spec.bias != 0.0:
+                vals = self._corrupt(spec, vals)
+            ch.pending.append((t_s + spec.latency_s, t_s, vals))
         self._next_due_s = min(ch.next_t_s for ch in self._ch.values())
 
     def poll(self, t_s: float) -> None:

@@ -24,10 +24,26 @@ from typing import Protocol
 import numpy as np
 
 from flightcore.records import Target, Telemetry
-from sitl.autopilot import Autopilot
+from sitl.autopilot import Autopilot, propagate_series
 from sitl.dryden import generate_gust
 from sitl.params import PlantParams, Scenario
-from sitl.plant import IPHI, IPSI, ITHETA, IVX, IVY, IVZ, IVZP, IX, IY, IZ, IZP, Plant, hover_state, spring_tension
+from sitl.plant import (
+    IPHI,
+    IPSI,
+    ITHETA,
+    IVX,
+    IVY,
+    IVZ,
+    IVZP,
+    IX,
+    IY,
+    IZ,
+    IZP,
+    Plant,
+    hover_state,
+    spring_tension,
+    truth_series,
+)
 from sitl.sensors import SensorSuite
 from sitl.state import Truth, VehicleState
 
@@ -85,7 +101,7 @@ class Vehicle:
         self.wind: tuple[float, float, float] = self.gust.wind_at(0.0)
         self._state: tuple[int, object, VehicleState] | None = None
         """``state()`` of (k_steps, held target): it changes only with a tick or a new target."""
-        self._sample_sensors()
+        self.sensors.sample(0.0, self.plant.state, self._accel_now(), self.autopilot.last_thrust_n)
 
     @property
     def t_s(self) -> float:
@@ -140,14 +156,9 @@ class Vehicle:
         u = self.plant.u_act
         return self.plant.deriv(self.plant.state, *u, *self.wind)
 
-    def _sample_sensors(self) -> None:
-        t = self.t_s
-        if self.sensors.due(t):
-            acc = None
-            if self.sensors.accel_due(t):
-                d = self.acceleration()
-                acc = (d[7], d[8], d[9])
-            self.sensors.sample(t, self.plant.state, acc, self.autopilot.last_thrust_n)
+    def _accel_now(self) -> tuple[float, float, float]:
+        a = self.plant.accelerations(self.wind)
+        return a[0], a[1], a[2]
 
     def tick(self) -> None:
         """Run the autopilot once, advance the physics by one autopilot period, then sample the sensors.
@@ -155,16 +166,17 @@ class Vehicle:
         The thrust sample is the command that acted over the period just flown, consistent with the
         acceleration the IMU measures at its end.
         """
-        self.u_cmd = self.autopilot.update(self.t_s, self.plant.state)
-        plant, gust, dt = self.plant, self.gust, self.dt_s
-        u = plant.saturate(self.u_cmd)
-        k = self.k_steps
-        for _ in range(self.n_sub):
-            self.wind = gust.wind_at(k * dt)
-            plant.step_saturated(u, self.wind)
-            k += 1
-        self.k_steps = k
-        self._sample_sensors()
+        k, plant = self.k_steps, self.plant
+        self.u_cmd = self.autopilot.update(k * self.dt_s, plant.state)
+        self.wind = plant.advance(self.u_cmd, self.gust.table, k, self.n_sub)
+        self.k_steps = k + self.n_sub
+        t = self.k_steps * self.dt_s
+        sensors = self.sensors
+        if sensors.due(t):
+            acc = None
+            if sensors.accel_due(t):
+                acc = self._accel_now()
+            sensors.sample(t, plant.state, acc, self.autopilot.last_thrust_n)
 
     def telemetry(self) -> Telemetry:
         """What the autopilot publishes now."""
@@ -173,9 +185,8 @@ class Vehicle:
     def truth(self) -> Truth:
         """True payload and attachment state, for scoring only (never for the companion)."""
         s = self.plant.state
-        d = self.acceleration()
         tension = spring_tension(self.plant.c, s[IZ], s[IZP], s[IVZ], s[IVZP])
-        return Truth(s[IZP], s[IVZP], d[13], tension)
+        return Truth(s[IZP], s[IVZP], self.plant.accelerations(self.wind)[6], tension)
 
 
 @dataclass
@@ -212,13 +223,11 @@ def run(
     n_log = _stride(scenario.log_rate_hz, rate, "log rate")
     n_tel = _stride(scenario.sensors.telemetry_rate_hz, rate, "telemetry rate")
     n_ticks = round((duration_s if duration_s is not None else scenario.duration_s) * rate)
-    cols: dict[str, list] = {
-        k: [] for k in ("t", "state", "u", "wind", "target", "ref", "azp", "tension", "stage")
-    }
+    cols: dict[str, list] = {k: [] for k in ("t", "state", "u", "wind", "held", "t_set", "ref", "stage")}
     diag: dict[str, list[float]] = {}
     frame_t: list[float] = []
     frame_zp: list[float] = []
-    ap = veh.autopilot
+    ap, plant = veh.autopilot, veh.plant
     for k in range(n_ticks + 1):
         t = veh.t_s
         if companion is None:
@@ -229,27 +238,27 @@ def run(
             if target.is_finite():
                 ap.set_target(target, t)
             frame_t.append(t)
-            frame_zp.append(veh.plant.state[IZP])
+            frame_zp.append(plant.state[IZP])
             for key, v in companion.diagnostics().items():
                 diag.setdefault(key, []).append(v)
         if k % n_log == 0:
+            # the raw record only; the truth (payload acceleration, tension) and the held target's propagation
+            # are evaluated for all rows at once after the flight, by the same compiled functions
             r = reference.sample(t)
-            s = veh.plant.state
-            tr = veh.truth()
-            st = veh.state()
             cols["t"].append(t)
-            cols["state"].append(list(s))
-            cols["u"].append(veh.plant.u_act)
+            cols["state"].append(plant.state)
+            cols["u"].append(plant.u_act)
             cols["wind"].append(veh.wind)
-            cols["target"].append((*st.target_pos_m, *st.target_vel_m_s, *st.target_acc_m_s2))
+            cols["held"].append(ap.held.flat)
+            cols["t_set"].append(ap.held.t_set_s)
             cols["ref"].append((*r.pos, *r.vel, *r.acc))
-            cols["azp"].append(tr.azp_m_s2)
-            cols["tension"].append(tr.tension_n)
             cols["stage"].append(r.stage)
         if k < n_ticks:
             veh.tick()
     arrays = {k: np.asarray(v, dtype=float) for k, v in cols.items()}
     arrays["stage"] = arrays["stage"].astype(int)
+    arrays["target"] = propagate_series(arrays.pop("held"), arrays.pop("t_set"), arrays["t"])
+    arrays["azp"], arrays["tension"] = truth_series(arrays["state"], arrays["u"], arrays["wind"], plant.c.as_tuple())
     if companion is not None:
         arrays["frame_t"] = np.asarray(frame_t, dtype=float)
         arrays["frame_zp"] = np.asarray(frame_zp, dtype=float)
