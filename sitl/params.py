@@ -13,6 +13,7 @@ from importlib import resources
 from typing import Any
 
 from flightcore.config import ScenarioError, build_dataclass, check_ranges, merge_tables, read_toml
+from sitl.arducopter_params import ArduCopterParams
 
 __all__ = ["ScenarioError", "Scenario", "load_scenario", "sensor_profile"]
 
@@ -153,6 +154,9 @@ class SmcAxisGains:
     eps: float
 
 
+AUTOPILOT_KINDS = ("smc", "arducopter")
+
+
 @dataclass(frozen=True)
 class AutopilotParams:
     """Sliding-mode position (outer) and attitude (inner) control, paper Table 2 gains by default."""
@@ -178,8 +182,14 @@ class AutopilotParams:
     rate_hz: float = 500.0
     total_mass_kg: float | None = None
     """The autopilot's m~ = m + m_p; None: the plant's true total mass (the paper's assumption)."""
+    kind: str = "smc"
+    """Which autopilot flies: ``smc`` (the paper's sliding mode, ``sitl.autopilot``; the fields above) or
+    ``arducopter`` (``sitl.arducopter``, ArduCopter's cascade; the ``arducopter`` table). ``rate_hz`` is both's."""
+    arducopter: ArduCopterParams = field(default_factory=ArduCopterParams)
 
     def __post_init__(self) -> None:
+        if self.kind not in AUTOPILOT_KINDS:
+            raise ValueError(f"kind must be one of {', '.join(AUTOPILOT_KINDS)}, got {self.kind!r}")
         check_ranges(
             self,
             positive=(

@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from flightcore.records import Target, Telemetry
-from sitl.autopilot import Autopilot
+from sitl.autopilots import make_autopilot
 from sitl.dryden import generate_gust
 from sitl.params import PlantParams, Scenario
 from sitl.plant import IPHI, IPSI, ITHETA, IVX, IVY, IVZ, IVZP, IX, IY, IZ, IZP, Plant, hover_state, spring_tension
@@ -69,7 +69,7 @@ class Vehicle:
         self.scenario = scenario
         pp = scenario.plant
         self.plant = Plant(pp, hover_state(pp, yaw_rad=scenario.initial_yaw_rad))
-        self.autopilot = Autopilot(scenario.autopilot, pp, self.plant.state)
+        self.autopilot = make_autopilot(scenario.autopilot, pp, self.plant.state)
         self.sensors = SensorSuite(scenario.sensors, pp.body.g_m_s2, sub_seed(seed, "sensors"))
         g = scenario.gust
         until = gust_until_s if gust_until_s is not None else max(scenario.duration_s, g.t_off_s + g.ramp_s)

@@ -3,7 +3,8 @@
 A read is answered on the asking link; a PARAM_SET (accepted or not) is answered with the parameter's value on
 every link, as ArduPilot does. A value is checked against its range and against the other parameters before it
 is applied; a change to the plant applies in flight (``Vehicle.replace_plant``), the others as the table says
-(``changed`` is told of each accepted change, e.g. so the links follow their SRn_ stream rates).
+(``changed`` is told of each accepted change, e.g. so the links follow their SRn_ stream rates). A vehicle
+flying the ArduCopter-like autopilot has its parameters too (``sitl.mav.ac_params``), retuned in flight.
 
 A PARAM_REQUEST_LIST queues the whole table at once on the asking link (in datagrams of at most 1200 bytes):
 a PARAM_SET that arrives before or while a ground station reads the list is handled as soon as it arrives and
@@ -16,7 +17,9 @@ from collections.abc import Callable
 from typing import Any
 
 from flightcore.wire import mavlink
+from sitl.autopilots import retune
 from sitl.mav import params as P
+from sitl.mav.ac_params import synced, table_for
 from sitl.mav.copter import Copter
 from sitl.mav.links import Link
 
@@ -35,6 +38,9 @@ class ParamHandlers:
         self.notify = notify
         self.broadcast = broadcast
         self.changed = changed or (lambda _spec: None)
+        copter.params = synced(copter.params)
+        self.specs, self.by_name = table_for(copter.params.scenario)
+        """The table is fixed by the autopilot's kind, which no parameter changes."""
 
     def handlers(self) -> dict[str, Callable[[Link, Any], None]]:
         return {
@@ -45,27 +51,27 @@ class ParamHandlers:
 
     def param_value(self, idx: int) -> Any:
         """PARAM_VALUE of the parameter at table index ``idx``."""
-        spec = P.PARAMS[idx]
+        spec = self.specs[idx]
         return mavlink.MAVLink_param_value_message(
-            spec.name.encode(), self.copter.params.value(spec), spec.ptype, len(P.PARAMS), idx
+            spec.name.encode(), self.copter.params.value(spec), spec.ptype, len(self.specs), idx
         )
 
     def on_param_request_list(self, link: Link, m: Any) -> None:
-        for i in range(len(P.PARAMS)):
+        for i in range(len(self.specs)):
             link.queue(self.param_value(i))
 
     def on_param_request_read(self, link: Link, m: Any) -> None:
-        idx = m.param_index if m.param_index >= 0 else P.BY_NAME.get(P.decode_id(m.param_id), -1)
-        if 0 <= idx < len(P.PARAMS):
+        idx = m.param_index if m.param_index >= 0 else self.by_name.get(P.decode_id(m.param_id), -1)
+        if 0 <= idx < len(self.specs):
             link.queue(self.param_value(idx))
 
     def on_param_set(self, link: Link, m: Any) -> None:
         name = P.decode_id(m.param_id)
-        idx = P.BY_NAME.get(name)
+        idx = self.by_name.get(name)
         if idx is None:
             self.notify(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
             return
-        spec = P.PARAMS[idx]
+        spec = self.specs[idx]
         value = float(m.param_value)
         problem = P.check(spec, value)
         c = self.copter
@@ -76,6 +82,8 @@ class ParamHandlers:
             try:
                 if new.scenario.plant != c.params.scenario.plant:
                     c.vehicle.replace_plant(new.scenario.plant)
+                if new.scenario.autopilot != c.params.scenario.autopilot:
+                    retune(c.vehicle, new.scenario.autopilot)  # the running controller, from its next tick
                 c.params = new
                 self.changed(spec)
             except ValueError as exc:
