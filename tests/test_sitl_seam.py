@@ -81,8 +81,9 @@ def test_vehicle_state_follows_ticks_and_new_targets() -> None:
 
 
 def test_mavlink_side_reads_only_the_records() -> None:
-    """No module under sitl/mav indexes the plant state, imports its indices or reads autopilot internals."""
-    banned = re.compile(r"plant\.state|from sitl\.plant import|import sitl\.plant|autopilot\.")
+    """No module under sitl/mav indexes the plant state, imports its indices or reads autopilot internals (the
+    scenario's ``scenario.autopilot.*`` parameters are a value, not the running autopilot)."""
+    banned = re.compile(r"plant\.state|from sitl\.plant import|import sitl\.plant|(?<!scenario\.)autopilot\.")
     offenders = [
         f"{p.name}:{i}" for p in (ROOT / "sitl" / "mav").glob("*.py")
         for i, line in enumerate(p.read_text().splitlines(), 1) if banned.search(line)
