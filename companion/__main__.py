@@ -101,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="PLD_FS_GUID_TIME to set: the SITL lands after this long without targets (0: leave it)")
     ap.add_argument("--nis-limit", type=_positive, default=fs.nis_limit, help="windowed median NIS divergence bound")
     ap.add_argument("--zp-bound-m", type=_positive, default=fs.zp_bound_m, help="payload-estimate divergence bound")
+    ap.add_argument("--foreign-target-m", type=float, default=fs.foreign_target_m,
+                    help="a target the autopilot holds this far from ours is another commander's (0: no check)")
+    ap.add_argument("--on-foreign-target", choices=("land", "hold"), default=fs.foreign_action,
+                    help="another commander seen: land now, or hold and land at the land time (then exit 6)")
     return ap
 
 
@@ -117,6 +121,8 @@ def options_from_args(a: argparse.Namespace) -> DaemonOptions:
         autopilot_land_s=a.autopilot_land_s,
         nis_limit=a.nis_limit,
         zp_bound_m=a.zp_bound_m,
+        foreign_target_m=a.foreign_target_m,
+        foreign_action=a.on_foreign_target,
     )
     return DaemonOptions(
         endpoint=a.endpoint,

@@ -39,6 +39,7 @@ from companion.flight_state import (
     EXIT_LINK_LOST,
     EXIT_OK,
     EXIT_REFUSED,
+    EXIT_TAKEN_OVER,
     EXIT_USAGE,
     FLYING_PHASES,
     Action,
@@ -77,8 +78,8 @@ from companion.session import AutopilotSession
 
 __all__ = [
     "DEFAULT_ENDPOINT", "DEFAULT_HANDOVER_M", "EXIT_ABORTED", "EXIT_ERROR", "EXIT_LINK_LOST", "EXIT_OK",
-    "EXIT_REFUSED", "EXIT_USAGE", "CompanionDaemon", "DaemonOptions", "FlightPlan", "JsonlLog", "Phase",
-    "PreviousRun", "build_plan", "config_for_scenario",
+    "EXIT_REFUSED", "EXIT_TAKEN_OVER", "EXIT_USAGE", "CompanionDaemon", "DaemonOptions", "FlightPlan", "JsonlLog",
+    "Phase", "PreviousRun", "build_plan", "config_for_scenario",
 ]  # fmt: skip
 
 POLL_S = 0.05
@@ -94,24 +95,13 @@ def _part_attr(part: str, name: str) -> Any:
 class CompanionDaemon:
     """One flight of ``plan`` over ``link``; ``run`` returns the exit status."""
 
-    def __init__(
-        self,
-        opts: DaemonOptions,
-        plan: FlightPlan,
-        link: MavlinkLink,
-        log: JsonlLog,
-        clock: Callable[[], float] = time.monotonic,
-        console: IO[str] | None = None,
-    ) -> None:
-        self.opts = opts
-        self.plan = plan
-        self.link = link
-        self.log = log
-        self.clock = clock
+    def __init__(self, opts: DaemonOptions, plan: FlightPlan, link: MavlinkLink, log: JsonlLog,
+                 clock: Callable[[], float] = time.monotonic, console: IO[str] | None = None) -> None:
+        self.opts, self.plan, self.link, self.log, self.clock = opts, plan, link, log, clock
         self.console = Console(console if console is not None else sys.stderr, opts.quiet)
         self.fs = opts.failsafe
         self.limits = Limits(opts.exit_on_link_loss, self.fs.link_wait_s, self.fs.heartbeat_timeout_s, self.fs.stale_s,
-                             self.fs.lockstep_dead_man_s)
+                             self.fs.lockstep_dead_man_s, self.fs.foreign_action == "land")
         self.session = AutopilotSession(
             link, self.fs, (opts.system_id, opts.component_id), clock,
             following=lambda: self.phase == Phase.LINK_LOST, stopping=lambda: self.stop_requested, note=self.event,
@@ -126,6 +116,7 @@ class CompanionDaemon:
         self.stop_requested = False
         self.previous = log.previous
         self.seen_guided = False
+        self.taken_over = False
         self.thrust_max_n = plan.config.model.thrust_max_n
         self.sync_started = False
         self.sync_since_ms: int | None = None
@@ -242,6 +233,8 @@ class CompanionDaemon:
             self._on_heartbeat(m)
         elif t == "STATUSTEXT":
             self._on_statustext(m)
+        elif t == "POSITION_TARGET_LOCAL_NED" and self.mission.check_commander(m, self.phase, self.autopilot.guided):
+            self.taken_over = True  # another system commands the vehicle: the exit status will say so
 
     # ------------------------------------------------------------------ the state machine's actions
     def _step(self, obs: Observation, ms: int | None = None, msg: Any | None = None) -> Transition:
@@ -295,6 +288,8 @@ class CompanionDaemon:
             self.mission.hold_here()
         elif a == Action.MARK_GUIDED:
             self.seen_guided = True
+        elif a == Action.MARK_TAKEN_OVER:
+            self.taken_over = True
         elif a == Action.ENTER_LINK_LOST:
             self.resume_phase = before
             self.link_lost_wall = self.clock()
@@ -313,7 +308,8 @@ class CompanionDaemon:
         ap = self.autopilot
         ap.heartbeat(m)
         self.watch.heartbeat_in_order()
-        self._step(HeartbeatSeen(ap.armed, ap.mode, ap.guided, self.seen_guided, self.resume_phase), msg=m)
+        hb = HeartbeatSeen(ap.armed, ap.mode, ap.guided, self.seen_guided, self.resume_phase, self.taken_over)
+        self._step(hb, msg=m)
 
     def _on_statustext(self, m: Any) -> None:
         text = mio.text_of(m)
@@ -375,7 +371,8 @@ class CompanionDaemon:
     def _land(self, ms: int) -> None:
         r = self.session.land()
         self.phase = Phase.LANDING
-        self.event(f"mission land time {self.plan.land_time_s:g} s: LAND ({r})")
+        why = "another commander" if self.mission.contested else f"mission land time {self.plan.land_time_s:g} s"
+        self.event(f"{why}: LAND ({r})", "warning" if self.mission.contested else "info")
         self._answer(ms)
 
     # ------------------------------------------------------------------ wall-clock duties

@@ -8,7 +8,9 @@
 - link: no autopilot HEARTBEAT for ``heartbeat_timeout_s`` (wall time in real time, the autopilot's frame time in
   lockstep, with ``lockstep_dead_man_s`` of wall time as the last resort), or SYSTEM_TIME going backwards by more
   than ``reboot_backstep_ms`` (the autopilot rebooted) -> reconnect (for at most ``link_wait_s``) or exit;
-- take-over (``takeover``): what a companion started next to a vehicle that is already armed does (a restart).
+- take-over (``takeover``): what a companion started next to a vehicle that is already armed does (a restart);
+- another commander (``companion.commander``): a target the autopilot holds that the companion did not send ->
+  land (or hold, ``foreign_action``); a mode change it did not ask for -> passive; both end in exit 6.
 
 Why a windowed NIS median and not the Kalman filter's own gate: the filter's assumed measurement noise is tiny
 (the ``ideal`` profile), so single-frame NIS values of 10^3..10^4 are normal inside a gust; a median over 2 s
@@ -63,6 +65,11 @@ class FailsafeParams:
     autopilot_land_s: float = 5.0
     """PLD_FS_GUID_TIME set on the autopilot: LAND after this long in GUIDED without a target (0: leave it).
     The SITL's own parameter; an autopilot without it is told nothing."""
+    foreign_target_m: float = 2.0
+    """A target the autopilot reports holding (POSITION_TARGET_LOCAL_NED) this far from every target sent in the
+    last second is another system's (``companion.commander``; 0: not checked)."""
+    foreign_action: str = "land"
+    """What the companion does then: ``land`` now, or ``hold`` (law off, hold, LAND at the land time)."""
 
 
 def position_stale(frame_s: float, pos_t_s: float, stale_s: float) -> bool:

@@ -25,6 +25,9 @@ EXIT_USAGE = 2
 EXIT_LINK_LOST = 3
 EXIT_REFUSED = 4
 EXIT_ABORTED = 5
+EXIT_TAKEN_OVER = 6
+"""Another system commanded the vehicle (a mode change or a GUIDED target the companion did not send): the
+companion stopped commanding (passive) or landed, and exits with this at the disarm."""
 
 LOCKSTEP_WAIT_S = 2.0
 """Autopilot (frame) time of answered frames after which an autopilot that never said ``Lockstep: engaged`` is
@@ -81,6 +84,8 @@ class Action(StrEnum):
     WALL_HOLD = "wall-hold"
     """Stale by the wall clock: enter the hold and send the hold target at once."""
     MARK_GUIDED = "mark-guided"
+    MARK_TAKEN_OVER = "mark-taken-over"
+    """Another system has commanded the vehicle: the flight ends in ``EXIT_TAKEN_OVER``."""
     ENTER_LINK_LOST = "enter-link-lost"
     """Remember the phase to resume from, start the link-wait clock, forget the heartbeat and frame history."""
     RECONNECTED = "reconnected"
@@ -98,6 +103,8 @@ class Limits:
     stale_s: float = 0.5
     lockstep_dead_man_s: float = LOCKSTEP_DEAD_MAN_S
     """In lockstep, wall time without a HEARTBEAT after which the link is lost anyway."""
+    contested_land: bool = True
+    """Another system's target seen: land now (False: hold, law off, LAND at the land time)."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +118,8 @@ class HeartbeatSeen:
     """Whether the vehicle has been in GUIDED and armed during this flight."""
     resume_phase: Phase | None = None
     """The phase the link was lost in."""
+    taken_over: bool = False
+    """Another system has commanded the vehicle during this flight."""
 
 
 @dataclass(frozen=True)
@@ -161,6 +170,8 @@ class MissionFrame:
     before_handover: bool
     hold_position_known: bool
     """A hold position is set, or a fresh position is known to hold at."""
+    contested: bool = False
+    """The autopilot holds a target another system sent (``companion.commander``)."""
 
 
 @dataclass(frozen=True)
@@ -215,7 +226,7 @@ def transition(phase: Phase, obs: Observation, limits: Limits = Limits()) -> Tra
     if isinstance(obs, TakeoverSeen):
         return _on_takeover(phase, obs.decision)
     if isinstance(obs, MissionFrame):
-        return _on_mission_frame(phase, obs)
+        return _on_mission_frame(phase, obs, limits)
     return _on_wall(phase, obs, limits)
 
 
@@ -243,14 +254,19 @@ def _on_heartbeat(phase: Phase, hb: HeartbeatSeen) -> Transition:
         if hb.guided and hb.armed:
             return Transition(phase, (Action.MARK_GUIDED,))
         if not hb.guided and hb.seen_guided:
-            return Transition(Phase.PASSIVE, event=(
-                f"vehicle left GUIDED (mode {hb.mode}): the pilot has it, no more commands", "warning"))
+            return Transition(Phase.PASSIVE, (Action.MARK_TAKEN_OVER,), event=(
+                f"vehicle left GUIDED (mode {hb.mode}) without the companion asking: another system took over; "
+                f"no more commands, exit {EXIT_TAKEN_OVER} at the disarm", "warning"))
         if not hb.armed and hb.seen_guided:
             return Transition(phase, exit=Exit(EXIT_ABORTED, "vehicle disarmed in flight"))
         return Transition(phase)
     if phase in (Phase.LANDING, Phase.PASSIVE) and not hb.armed:
-        end = (Exit(EXIT_OK, "landed and disarmed") if phase == Phase.LANDING
-               else Exit(EXIT_ABORTED, "vehicle disarmed after the pilot took over"))
+        if hb.taken_over:
+            end = Exit(EXIT_TAKEN_OVER, "landed and disarmed after another system commanded the vehicle")
+        elif phase == Phase.LANDING:
+            end = Exit(EXIT_OK, "landed and disarmed")
+        else:
+            end = Exit(EXIT_ABORTED, "vehicle disarmed after the pilot took over")
         return Transition(phase, (Action.RESTORE_PARAMS,), exit=end)
     return Transition(phase)
 
@@ -294,8 +310,12 @@ def _on_takeover(phase: Phase, d: Takeover) -> Transition:
     return Transition(Phase.LANDING if d == Takeover.LANDING else Phase.PASSIVE, (Action.ADOPT, Action.ANSWER))
 
 
-def _on_mission_frame(phase: Phase, m: MissionFrame) -> Transition:
+def _on_mission_frame(phase: Phase, m: MissionFrame, limits: Limits) -> Transition:
     pre: tuple[Action, ...] = ()
+    if m.contested and (limits.contested_land or phase == Phase.MISSION):
+        if limits.contested_land:
+            return Transition(Phase.LANDING, (Action.LAND,))
+        phase, pre = Phase.HOLD, (Action.ENTER_HOLD,)
     if m.stale and phase == Phase.MISSION:
         phase, pre = Phase.HOLD, (Action.ENTER_HOLD,)
     if m.past_land_time:

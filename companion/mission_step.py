@@ -14,8 +14,9 @@ from collections.abc import Callable
 from typing import Any
 
 from companion import mavlink_io as mio
+from companion.commander import CommanderParams, ForeignTargetWatch
 from companion.failsafe import DivergenceMonitor, FailsafeParams, position_stale
-from companion.flight_state import Action, Limits, MissionFrame, Phase, transition
+from companion.flight_state import EXIT_TAKEN_OVER, Action, Limits, MissionFrame, Phase, transition
 from companion.flightlog import FrameRecord, JsonlLog
 from companion.laws import OffLaw
 from companion.mavlink_io import MavlinkLink, mavlink
@@ -23,11 +24,14 @@ from companion.pipeline import CompanionPipeline
 from companion.plan import FlightPlan
 from companion.session import AutopilotSession
 from companion.stats import LatencyStats
+from flightcore.frames import ned_to_world
 from flightcore.records import Target, Telemetry
 
 Notify = Callable[[str, str, int | None], None]
 """Log an event: (text, level, the STATUSTEXT severity to send it to the autopilot with, or None)."""
 
+MISSION_PHASES = frozenset({Phase.MISSION, Phase.HOLD})
+"""Where every target the autopilot holds is the companion's own."""
 SENT = {Action.LAND: "land", Action.SEND_HOLD: "hold", Action.SEND_TARGET: "target", Action.ANSWER: "answer"}
 """The ``sent`` of a frame record for the action that released the frame."""
 
@@ -79,6 +83,10 @@ class MissionStep:
         self.hold_pos: tuple[float, float, float] | None = None
         self.targets_sent = 0
         self.non_finite_targets = 0
+        self.commander = ForeignTargetWatch(CommanderParams(tolerance_m=fs.foreign_target_m))
+        """Our recent targets, against the one the autopilot reports holding."""
+        self.contested: str | None = None
+        """Why another system is known to command the vehicle (None: nobody is)."""
         self._stage_names = plan.reference.stage_names
 
     # ------------------------------------------------------------------ state the flight's phases change
@@ -112,6 +120,19 @@ class MissionStep:
         if self.hold_pos is not None and last_frame_ms is not None:
             self._send_hold(last_frame_ms)
 
+    def check_commander(self, m: Any, phase: Phase, guided: bool) -> bool:
+        """A POSITION_TARGET_LOCAL_NED of the autopilot seen in ``phase``: True (once, with a warning) if the
+        target it holds is not ours, i.e. another system commands the vehicle."""
+        if phase not in MISSION_PHASES or not guided or m.type_mask & mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE:
+            return False  # only the mission's targets are all ours; a velocity target has nothing to compare
+        why = self.commander.reported(int(m.time_boot_ms), ned_to_world(m.x, m.y, m.z))
+        if why is None:
+            return False
+        self.contested = why
+        act = "landing now" if self.limits.contested_land else "holding (law off), LAND at the land time"
+        self.note(f"{why}: {act}; exit {EXIT_TAKEN_OVER} at the disarm", "warning", mavlink.MAV_SEVERITY_WARNING)
+        return True
+
     # ------------------------------------------------------------------ one frame
     def fly(self, phase: Phase, ms: int, tel: Telemetry, frame_msg: Any | None) -> Phase:
         """Frame ``ms`` seen in ``phase`` (``tel``; ``frame_msg`` its SYSTEM_TIME, for the latency): the next phase."""
@@ -122,10 +143,11 @@ class MissionStep:
         if not stale:
             self.last_pos, self.last_pos_t_s, self.last_yaw = tel.pos_m, tel.pos_t_s, tel.att_rad[2]
         obs = MissionFrame(stale, t_m >= self.plan.land_time_s, t_m < self.plan.handover_s,
-                           self.hold_pos is not None or self.last_pos is not None)
+                           self.hold_pos is not None or self.last_pos is not None, self.contested is not None)
         tr = transition(phase, obs, self.limits)
         if Action.ENTER_HOLD in tr.actions:
-            self.enter_hold(f"stale telemetry: no new LOCAL_POSITION_NED for {tel.t_s - tel.pos_t_s:.2f} s")
+            stale_why = f"stale telemetry: no new LOCAL_POSITION_NED for {tel.t_s - tel.pos_t_s:.2f} s"
+            self.enter_hold("another commander" if self.contested is not None and not stale else stale_why)
         target = None if stale else self._target(t_m, tel, frame_msg)
         if self.hold_pos is None and phase == Phase.HOLD and self.last_pos is not None:
             self.hold_pos = self.last_pos
@@ -166,12 +188,15 @@ class MissionStep:
                 self.last_lag_s = self.link.last_send_s - frame_msg.rx_s
                 self.latency.add(self.last_lag_s)
             self.targets_sent += 1
+            v = target.vel_m_s
+            self.commander.sent(ms, target.pos_m, math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
         else:
             self.link.send(mio.lockstep_answer(ms))
 
     def _send_hold(self, ms: int) -> None:
         assert self.hold_pos is not None
         self.link.send(mio.hold_target(ms, self.hold_pos, self.last_yaw, *self.session.target_ids()))
+        self.commander.sent(ms, self.hold_pos, 0.0)
 
     def _log_frame(self, ms: int, t_m: float, phase: Phase, z: float, target: Target | None, sent: str) -> None:
         d = self.pipeline.diagnostics()

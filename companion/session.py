@@ -43,6 +43,10 @@ STREAMS = (
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
 )
 """Requested in this order: SYSTEM_TIME last, so it closes each frame (the lockstep SITL forces that anyway)."""
+TARGET_REPORT = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+TARGET_REPORT_HZ = 10.0
+"""The target the autopilot holds, requested at this rate for ``companion.commander`` (ArduCopter streams it in
+GUIDED); not requested when that check is off."""
 GUIDED = mavlink.COPTER_MODE_GUIDED
 
 Note = Callable[[str, str], None]
@@ -235,11 +239,15 @@ class AutopilotSession:
         self.flight_param(PARAM_GUID_TIMEOUT, fs.guid_timeout_s, "s: a dead companion's last target stops soon")
         self.flight_param(PARAM_FS_LAND, fs.autopilot_land_s, "s without targets: the autopilot lands")
         for mid in STREAMS:
-            r = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, mio.message_interval_us(rate_hz))
-            if r != mavlink.MAV_RESULT_ACCEPTED:
-                name = mavlink.mavlink_map[mid].msgname
-                self.note(f"stream {name} at {rate_hz:g} Hz refused (result {r})", "warning")
+            if mid == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME and fs.foreign_target_m > 0.0:
+                self._stream(TARGET_REPORT, TARGET_REPORT_HZ)
+            self._stream(mid, rate_hz)
         return thrust_max_n
+
+    def _stream(self, mid: int, rate_hz: float) -> None:
+        r = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, mio.message_interval_us(rate_hz))
+        if r != mavlink.MAV_RESULT_ACCEPTED:
+            self.note(f"stream {mavlink.mavlink_map[mid].msgname} at {rate_hz:g} Hz refused (result {r})", "warning")
 
     def take_off(self, alt_m: float, taking_off: Callable[[], bool]) -> tuple[str | None, int | None]:
         """GUIDED, arm, take-off to ``alt_m``: the first step refused and its result, or (None, ACCEPTED).

@@ -14,8 +14,9 @@ from typing import Any
 
 from flightcore.wire import mavlink
 from flightcore.wire.protocol import FORCE_MAGIC
-from sitl.mav.copter import Copter
-from sitl.mav.guided import GuidedTarget
+from sitl.mav.commander import LOCKED_COMMANDS, SET_MODE_MESSAGE, TARGET, CommanderLock
+from sitl.mav.copter import GUIDED, SEV_WARNING, Copter
+from sitl.mav.guided import GuidedTarget, TargetResult
 from sitl.mav.links import Link
 from sitl.mav.streamrates import DATA_STREAMS
 from sitl.mav.streams import (
@@ -45,6 +46,7 @@ class CommandHandlers:
         self.copter = copter
         self.builder = builder
         self.clock_us = clock_us
+        self.lock = CommanderLock()
 
     def handlers(self) -> dict[str, Handler]:
         return {
@@ -56,8 +58,26 @@ class CommandHandlers:
             "TIMESYNC": self.on_timesync,
         }
 
+    # ------------------------------------------------------------------ one commander (sitl.mav.commander)
+    def _allowed(self, m: Any, command: int) -> bool:
+        """Whether the sender may send ``command`` now; a refusal is counted and reported."""
+        c, cfg = self.copter, self.copter.params.config
+        sysid = m.get_srcSystem()
+        if self.lock.allowed(sysid, command, c.mode == GUIDED, c.epoch, bool(cfg.commander_lock), cfg.gcs_sysid):
+            return True
+        text = self.lock.refuse(sysid, self.clock_us())
+        if text is not None:
+            c.notify(SEV_WARNING, text)
+        return False
+
+    def _accepted(self, m: Any) -> None:
+        c = self.copter
+        self.lock.accepted(m.get_srcSystem(), c.mode == GUIDED, c.epoch)
+
     def on_set_position_target(self, link: Link, m: Any) -> None:
-        self.copter.guided_target(
+        if not self._allowed(m, TARGET):
+            return
+        result = self.copter.guided_target(
             GuidedTarget(
                 m.coordinate_frame,
                 m.type_mask,
@@ -68,6 +88,8 @@ class CommandHandlers:
                 m.yaw_rate,
             )
         )
+        if result == TargetResult.APPLIED:
+            self._accepted(m)
 
     def on_command_long(self, link: Link, m: Any) -> None:
         self.command(link, m, m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7), None)
@@ -83,7 +105,9 @@ class CommandHandlers:
         c = self.copter
         result = mavlink.MAV_RESULT_UNSUPPORTED
         after: Any = None
-        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+        if cmd in LOCKED_COMMANDS and not self._allowed(m, cmd):
+            result = mavlink.MAV_RESULT_DENIED
+        elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             force = round(p[1]) == FORCE_MAGIC
             if p[0] == 1.0:
                 result = c.arm(force)
@@ -126,6 +150,8 @@ class CommandHandlers:
         elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
             after = self._requested(ID_HOME_POSITION)
             result = mavlink.MAV_RESULT_ACCEPTED
+        if cmd in LOCKED_COMMANDS and result == mavlink.MAV_RESULT_ACCEPTED:
+            self._accepted(m)
         link.queue(mavlink.MAVLink_command_ack_message(cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
         if after is not None:
             link.queue(after)
@@ -144,8 +170,12 @@ class CommandHandlers:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def on_set_mode(self, link: Link, m: Any) -> None:
-        if m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not self._allowed(m, SET_MODE_MESSAGE):
+            result = mavlink.MAV_RESULT_DENIED
+        elif m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             result = self.copter.set_mode(m.custom_mode)
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                self._accepted(m)
         else:
             result = mavlink.MAV_RESULT_DENIED
         link.queue(

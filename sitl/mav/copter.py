@@ -90,6 +90,8 @@ class Copter:
         """Vehicle time of the latest valid GUIDED target of this GUIDED flight (None: none yet)."""
         self.rejections = dict.fromkeys(REJECT_REASONS, 0)
         self.failsafe_lands = 0
+        self.epoch = 0
+        """Bumped on every mode change and disarm: a GUIDED claim (``sitl.mav.commander``) lasts one epoch."""
         self._takeoff_yaw = 0.0
         self._ground_pose = (0.0, 0.0, 0.0, 0.0)
         self._land_detector = LandDetector()
@@ -139,6 +141,7 @@ class Copter:
         if mode == self.mode:
             return RESULT_ACCEPTED
         self.mode = mode
+        self.epoch += 1
         self.setpoint_t_s = None
         if self.flying:
             self.takeoff = None
@@ -196,6 +199,7 @@ class Copter:
 
     def _disarm_now(self, text: str) -> None:
         self.armed = False
+        self.epoch += 1
         self.flying = False
         self.shaping = None
         self.takeoff = None

@@ -74,6 +74,11 @@ class FlightConfig:
     """Largest target acceleration magnitude accepted."""
     guided_fs_time_s: float = 0.0
     """No valid GUIDED target for this long in a GUIDED flight that had one -> LAND (0: off)."""
+    commander_lock: int = 1
+    """One commander at a time in GUIDED (``sitl.mav.commander``): 1 refuses other systems' targets and mode/arm
+    commands while GUIDED is claimed; 0 accepts them from anyone (ArduCopter's default)."""
+    gcs_sysid: int = 255
+    """ArduPilot's SYSID_MYGCS: the ground station that may always take over by a mode change or a disarm."""
 
 
 @dataclass(frozen=True)
@@ -223,6 +228,11 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
                   "largest target acceleration accepted"),
             _spec("PLD_FS_GUID_TIME", "config.guided_fs_time_s", 0.0, FS_TIME_MAX_S, "s",
                   "no GUIDED target for this long in a GUIDED flight -> LAND (0: off)"),
+            _spec("PLD_CMD_LOCK", "config.commander_lock", 0, 1, "",
+                  "1: while a system holds GUIDED, refuse other systems' targets and mode/arm commands",
+                  ptype=INT8),
+            _spec("SYSID_MYGCS", "config.gcs_sysid", 1, 255, "",
+                  "ground station that may always take over (mode change, disarm)", ptype=INT16),
             _spec("BATT_CAPACITY", "battery.capacity_mah", 1, BATT_CAPACITY_MAX_MAH, "mAh",
                   "battery capacity (BATTERY_STATUS, SYS_STATUS remaining)", ptype=INT32),
             _spec("SIM_BATT_VOLTAGE", "battery.full_voltage_v", 1.0, BATT_VOLTAGE_MAX_V, "V",

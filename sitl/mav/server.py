@@ -121,8 +121,9 @@ class SitlServer:
         mission_handlers = MissionHandlers()
         self.missions = mission_handlers.missions
         self.ftp = FtpHandlers()
+        self.commands = CommandHandlers(self.copter, self.builder, lambda: self.now_us)
         self._handlers: dict[str, Callable[[Link, Any], None]] = {
-            **CommandHandlers(self.copter, self.builder, lambda: self.now_us).handlers(),
+            **self.commands.handlers(),
             **ParamHandlers(self.copter, self._notify, self._broadcast, self._param_changed).handlers(),
             **mission_handlers.handlers(),
             **self.ftp.handlers(),
@@ -180,6 +181,8 @@ class SitlServer:
             line += f"; unsendable telemetry {self.bad_telemetry}"
         if self.links.evicted:
             line += f"; peers evicted {self.links.evicted}"
+        if self.commands.lock.refused:
+            line += f"; other commanders refused {self.commands.lock.refused}"
         if self.ftp.refused:
             line += f"; FTP requests refused {self.ftp.refused}"
         if self.security is not None:
@@ -231,7 +234,11 @@ class SitlServer:
                 else:
                     msg = built[mid] = self._build(mid, snap)
                 if msg is not None:
-                    link.queue(msg)
+                    try:
+                        link.queue(msg)
+                    except (struct.error, ValueError, OverflowError):  # a field out of its range once packed
+                        self.bad_telemetry += 1
+                        built[mid] = None
             link.flush()
         c = self.copter
         if frame and c.flying and self.truth.active:
