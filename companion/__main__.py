@@ -101,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="PLD_FS_GUID_TIME to set: the SITL lands after this long without targets (0: leave it)")
     ap.add_argument("--nis-limit", type=_positive, default=fs.nis_limit, help="windowed median NIS divergence bound")
     ap.add_argument("--zp-bound-m", type=_positive, default=fs.zp_bound_m, help="payload-estimate divergence bound")
+    ap.add_argument("--resume", action="store_true",
+                    help="fly the mission again after an interrupted flight of this log (else exit 4 on the ground)")
     ap.add_argument("--foreign-target-m", type=float, default=fs.foreign_target_m,
                     help="a target the autopilot holds this far from ours is another commander's (0: no check)")
     ap.add_argument("--on-foreign-target", choices=("land", "hold"), default=fs.foreign_action,
@@ -141,6 +143,7 @@ def options_from_args(a: argparse.Namespace) -> DaemonOptions:
         system_id=a.system_id,
         component_id=a.component_id,
         failsafe=fs,
+        resume=a.resume,
     )
 
 

@@ -110,7 +110,7 @@ class CompanionDaemon:
         self.autopilot = AutopilotState()
         self.mission = MissionStep(plan, self.fs, self.limits, pipeline, opts.attenuation, link, self.session, log,
                                    self.event, self._land, lambda: self.autopilot.lockstep)
-        self.start = FlightStart(plan, self.session, log.previous)
+        self.start = FlightStart(plan, self.session, log, opts.resume)
         self.phase = Phase.CONNECT
         self.exit_code: int | None = None
         self.stop_requested = False

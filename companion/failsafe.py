@@ -167,6 +167,9 @@ class Takeover(StrEnum):
 
     FLY = "fly"
     """Disarmed: fly the mission from the ground."""
+    GROUNDED = "grounded"
+    """Disarmed after an interrupted flight of this log (the autopilot's failsafe landed it): do not fly again
+    unless told (``--resume``); exit 4, and the log keeps the fact for the next start."""
     REFUSE = "refuse"
     """Armed on the ground: someone else is about to fly it; exit 4."""
     HOLD = "hold"

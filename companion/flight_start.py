@@ -12,7 +12,7 @@ from companion import mavlink_io as mio
 from companion.autopilot_state import IN_AIR_STATES, AutopilotState, airborne
 from companion.failsafe import Takeover, takeover
 from companion.flight_state import TakeoffAnswered, TakeoverSeen
-from companion.flightlog import PreviousRun
+from companion.flightlog import GroundedRecord, JsonlLog
 from companion.mavlink_io import mavlink
 from companion.plan import FlightPlan
 from companion.session import AutopilotSession
@@ -25,18 +25,26 @@ ADOPT_ALTITUDE_M = 0.5
 class FlightStart:
     """The start of ``plan``'s flight with ``session``'s autopilot; ``previous``: an interrupted log to continue."""
 
-    def __init__(self, plan: FlightPlan, session: AutopilotSession, previous: PreviousRun | None) -> None:
+    def __init__(self, plan: FlightPlan, session: AutopilotSession, log: JsonlLog, resume: bool = False) -> None:
         self.plan = plan
         self.session = session
-        self.previous = previous
+        self.log = log
+        self.previous = log.previous
+        self.resume = resume
+        """``--resume``: fly even after an interrupted flight that the autopilot landed."""
         self.takeoff_cmd_ms: int | None = None
         """The frame the take-off was accepted on (its deadline and the mission clock run from it)."""
         self.adopted: Takeover | None = None
         """What was decided for a vehicle found armed (None: no take-over)."""
 
     # ------------------------------------------------------------------ take-off
-    def take_off(self, ms: int, ap: AutopilotState) -> TakeoffAnswered:
-        """GUIDED, arm, take off on frame ``ms``."""
+    def take_off(self, ms: int, ap: AutopilotState) -> TakeoffAnswered | TakeoverSeen:
+        """GUIDED, arm, take off on frame ``ms``; or, on the ground after an interrupted flight, refuse to (with
+        a ``grounded`` record that the next start reads too) unless ``resume``."""
+        if self.previous is not None and self.previous.flew and not self.resume:
+            self.adopted = Takeover.GROUNDED
+            self.log.write(GroundedRecord(ms, "interrupted flight, vehicle on the ground: start with --resume"))
+            return TakeoverSeen(Takeover.GROUNDED)
         plan, s = self.plan, self.session
         if plan.handover_s > 0.0:
             s.climb_speed(plan.climb_speed_m_s * CM_PER_M)

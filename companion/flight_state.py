@@ -303,6 +303,10 @@ def _on_takeover(phase: Phase, d: Takeover) -> Transition:
     if d == Takeover.REFUSE:
         why = "vehicle already armed on the ground: the companion only starts a mission from the ground"
         return Transition(phase, (Action.ANSWER,), exit=Exit(EXIT_REFUSED, why))
+    if d == Takeover.GROUNDED:
+        why = ("the previous run of this log was interrupted in flight and the vehicle is on the ground now (a "
+               "failsafe landing?): the mission is not flown again without --resume")
+        return Transition(phase, (Action.ANSWER,), exit=Exit(EXIT_REFUSED, why))
     if d == Takeover.HOLD:
         return Transition(Phase.HOLD, (Action.ADOPT, Action.LAW_OFF, Action.HOLD_HERE, Action.FLY_FRAME))
     if d == Takeover.LAND:

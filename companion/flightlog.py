@@ -5,7 +5,9 @@ included): ``mission/fly.py`` and ``bench/`` read these files, so the keys and v
 the ``event`` and ``frame`` records are rounded to ``LOG_DIGITS`` here, not by the callers.
 
 A log that ends without an ``end`` record belongs to a companion that was killed: ``JsonlLog`` continues it
-(after cutting any partial last line) and ``previous`` describes it; any other existing log is replaced.
+(after cutting any partial last line) and ``previous`` describes it. So does a log whose last run wrote a
+``grounded`` record (it refused to fly again after an interrupted flight): the fact outlives that run, until a
+run started with ``--resume`` flies. Any other existing log is replaced.
 """
 
 from __future__ import annotations
@@ -117,6 +119,15 @@ class FlightRecord(LogRecord):
 
 
 @dataclass(frozen=True)
+class GroundedRecord(LogRecord):
+    """The vehicle is on the ground after an interrupted flight: no mission is flown again without ``--resume``."""
+
+    TYPE: ClassVar[str] = "grounded"
+    ms: int | None
+    reason: str
+
+
+@dataclass(frozen=True)
 class FrameRecord(LogRecord):
     """One frame flown: the measured height, the estimate, the law's correction and what was sent."""
 
@@ -183,6 +194,13 @@ class PreviousRun:
     """Mission time zero (autopilot boot ms) of its last ``flight`` record after that start."""
     last_frame_ms: int | None
     """The latest frame it logged (autopilot boot ms)."""
+    grounded: bool = False
+    """Its last run refused to fly again (a ``grounded`` record): so does the next, without ``--resume``."""
+
+    @property
+    def flew(self) -> bool:
+        """It was interrupted in the air (a mission clock or a flown frame), or it was grounded itself."""
+        return self.mission_t0_ms is not None or self.last_frame_ms is not None or self.grounded
 
     def mission_clock(self, source: str, frame_ms: int) -> int | None:
         """Its mission time zero, if it flew ``source`` and ``frame_ms`` is later than its last frame (else the
@@ -203,6 +221,7 @@ def scan_log(data: bytes) -> tuple[int, PreviousRun | None]:
     last_type: str | None = None
     source: str | None = None
     t0: int | None = None
+    grounded = False
     last_frame = b""
     for line in data[:whole].splitlines():
         if line.startswith(FRAME_PREFIX):
@@ -218,10 +237,12 @@ def scan_log(data: bytes) -> tuple[int, PreviousRun | None]:
         records += 1
         last_type = rec.get("type")
         if last_type == "start":
-            source, t0 = rec.get("source"), None
+            source, t0, grounded = rec.get("source"), None, False
+        elif last_type == "grounded":
+            grounded = True
         elif last_type == "flight" and isinstance(rec.get("mission_t0_ms"), int):
             t0 = rec["mission_t0_ms"]
-    if records == 0 or last_type == "end":
+    if records == 0 or (last_type == "end" and not grounded):
         return whole, None
     last_ms = None
     if last_frame:
@@ -230,7 +251,7 @@ def scan_log(data: bytes) -> tuple[int, PreviousRun | None]:
             last_ms = ms if isinstance(ms, int) else None
         except ValueError:
             last_ms = None
-    return whole, PreviousRun(records, source, t0, last_ms)
+    return whole, PreviousRun(records, source, t0, last_ms, grounded)
 
 
 class JsonlLog:

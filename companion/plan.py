@@ -49,6 +49,8 @@ class DaemonOptions:
     system_id: int = COMPANION_SYSTEM_ID
     component_id: int = COMPANION_COMPONENT_ID
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
+    resume: bool = False
+    """Fly the mission even though the continued log's flight was interrupted and the vehicle has landed since."""
 
 
 def config_for_scenario(scenario: str) -> str:

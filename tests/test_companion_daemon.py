@@ -26,7 +26,7 @@ from conftest import ROOT, free_udp_port
 from companion import mavlink_io as mio
 from companion.estimators import Estimate
 from companion.failsafe import DivergenceMonitor, FailsafeParams, LinkWatch, position_stale
-from companion.flight_state import EXIT_ABORTED, EXIT_LINK_LOST, EXIT_OK, EXIT_USAGE
+from companion.flight_state import EXIT_LINK_LOST, EXIT_OK, EXIT_TAKEN_OVER, EXIT_USAGE
 from companion.mavlink_io import mavlink
 from companion.model import NominalModel
 from companion.plan import config_for_scenario
@@ -305,7 +305,7 @@ def test_pilot_mode_change_stops_commanding(procs: Procs, tmp_path: Path) -> Non
         _wait_log(tmp_path, lambda r: r["type"] == "event" and "left GUIDED" in r["text"], 20)
         time.sleep(1.5)  # the companion keeps heartbeating while passive
         assert gcs.set_mode(COPTER_LAND) == mavlink.MAV_RESULT_ACCEPTED
-        assert comp.wait(FLIGHT_TIMEOUT_S) == EXIT_ABORTED
+        assert comp.wait(FLIGHT_TIMEOUT_S) == EXIT_TAKEN_OVER  # a mode change the companion did not ask for
     msgs = _tlog(tmp_path)
     i_brake = next(
         i for i, m in enumerate(msgs)
@@ -315,7 +315,7 @@ def test_pilot_mode_change_stops_commanding(procs: Procs, tmp_path: Path) -> Non
     assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for i, m in ours if i < i_brake)
     assert not any(m.get_type() in ("SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG") for i, m in ours if i > i_brake)
     assert any(m.get_type() == "HEARTBEAT" for i, m in ours if i > i_brake)
-    assert _log(tmp_path)[-1]["exit_code"] == EXIT_ABORTED
+    assert _log(tmp_path)[-1]["exit_code"] == EXIT_TAKEN_OVER
 
 
 class DropPositionProxy:
