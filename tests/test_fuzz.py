@@ -372,7 +372,7 @@ def test_companion_never_raises_on_its_autopilots_garbage(seed: int) -> None:
             c.pump()
             if c.daemon.exit_code is not None or c.daemon.phase not in (Phase.MISSION, Phase.HOLD):
                 break
-        assert c.daemon.exit_code in (None, 5)  # never EXIT_ERROR
+        assert c.daemon.exit_code in (None, 5, 6)  # never EXIT_ERROR (5, 6: a fuzzed disarm or mode is real here)
     finally:
         _close(c)
 
