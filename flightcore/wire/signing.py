@@ -1,6 +1,7 @@
 """MAVLink 2 signing keys: one file format shared by the SITL and the companion (``--signing-key FILE``).
 
-A key file holds the 32-byte secret in one of three forms:
+A key file holds the 32-byte secret in one of three forms (and, on POSIX, must not be accessible by group or
+others, as ssh requires of a private key):
 
 - 64 hexadecimal characters (whitespace around them ignored);
 - exactly 32 raw bytes;
@@ -18,6 +19,8 @@ from __future__ import annotations
 import enum
 import hashlib
 import hmac
+import os
+import stat
 import string
 import time
 from collections.abc import Callable
@@ -28,8 +31,12 @@ KEY_BYTES = 32
 HEX_CHARS = 2 * KEY_BYTES
 
 
+PRIVATE_MODE_BITS = stat.S_IRWXG | stat.S_IRWXO
+"""Permission bits a key file must not have: any access for group or others."""
+
+
 class SigningKeyError(ValueError):
-    """A key file that is missing, unreadable or empty (the message names the file and the reason)."""
+    """A key file that is missing, unreadable, empty or open to others (the message names the file and why)."""
 
 
 def parse_key(data: bytes) -> bytes:
@@ -52,7 +59,14 @@ def parse_key(data: bytes) -> bytes:
 def load_key(path: str | Path) -> bytes:
     """Read and parse a key file; ``SigningKeyError`` names the file and what is wrong with it."""
     try:
-        data = Path(path).read_bytes()
+        with open(path, "rb") as f:
+            mode = os.fstat(f.fileno()).st_mode
+            if os.name == "posix" and mode & PRIVATE_MODE_BITS:
+                raise SigningKeyError(
+                    f"signing key {path}: permissions {stat.S_IMODE(mode):04o} are too open (group or others may "
+                    f"access it); chmod 600 {path}"
+                )
+            data = f.read()
     except OSError as exc:
         raise SigningKeyError(f"signing key {path}: {exc.strerror or exc}") from None
     try:
@@ -82,6 +96,15 @@ NEW_STREAM_MAX_AGE_TICKS = 60 * TICKS_PER_S
 MAX_STREAMS = 32
 """Signed (system, component, link id) streams remembered; a further new one is refused (ArduPilot keeps 16)."""
 TIMESTAMP_MASK = (1 << (8 * TIMESTAMP_BYTES)) - 1
+
+
+def signature_link_id(packet: bytes | bytearray) -> int | None:
+    """The link id of a signed MAVLink 2 packet (the sender's channel), None if it is not signed."""
+    if len(packet) < V2_HEADER_BYTES + CRC_BYTES + SIGNATURE_BLOCK_BYTES or packet[0] != V2_MAGIC:
+        return None
+    if not packet[2] & IFLAG_SIGNED:
+        return None
+    return int(packet[len(packet) - SIGNATURE_BLOCK_BYTES])
 
 
 def ticks_now(clock: Callable[[], float] = time.time) -> int:
@@ -146,6 +169,8 @@ class Verdict(enum.Enum):
     BAD_SIGNATURE = "bad signature"
     REPLAY = "replayed"
     OLD_STREAM = "old timestamp"
+    BEFORE_RESTART = "before restart"
+    """Signed at or before the highest timestamp saved by an earlier run (``Verifier.floor``)."""
     TOO_MANY_STREAMS = "too many streams"
 
 
@@ -159,11 +184,16 @@ class Verifier:
     A stream is (system id, component id, link id) of the sender; its timestamps must increase, so a packet
     replayed from any address is refused. Unsigned packets are accepted only for the message ids in
     ``unsigned_ok`` (for state-free messages such as RADIO_STATUS). ``counts`` has every verdict.
+    ``floor``: the highest timestamp an earlier run accepted (``signing_state``); a new stream at or below it is
+    refused, so a packet captured before a restart stays refused after it. ``highest``: the newest accepted.
     """
 
-    def __init__(self, signer: Signer, unsigned_ok: frozenset[int] = frozenset()) -> None:
+    def __init__(self, signer: Signer, unsigned_ok: frozenset[int] = frozenset(), floor: int = 0) -> None:
         self.signer = signer
         self.unsigned_ok = unsigned_ok
+        self.floor = floor
+        self.highest = floor
+        signer.observe(floor)
         self.streams: dict[tuple[int, int, int], int] = {}
         self.counts: dict[Verdict, int] = dict.fromkeys(Verdict, 0)
         self.rejected = 0
@@ -194,6 +224,8 @@ class Verifier:
         stream = (packet[_SYSID_AT], packet[_COMPID_AT], link_id)
         last = self.streams.get(stream)
         if last is None:
+            if ts <= self.floor:
+                return Verdict.BEFORE_RESTART
             if len(self.streams) >= MAX_STREAMS:
                 return Verdict.TOO_MANY_STREAMS
             if ts + NEW_STREAM_MAX_AGE_TICKS < self.signer.current():
@@ -202,6 +234,7 @@ class Verifier:
             return Verdict.REPLAY
         self.streams[stream] = ts
         self.signer.observe(ts)
+        self.highest = max(self.highest, ts)
         return Verdict.SIGNED
 
     def summary(self) -> str:
