@@ -1,7 +1,8 @@
 """``python -m sitl`` / ``payload-sitl``: the simulated ArduCopter with a payload, on MAVLink 2 over UDP.
 
 Example: ``python -m sitl --scenario case1 --lockstep --out udpout:127.0.0.1:14540``. See ``docs/sitl.md``.
-Exit status: 0 after a clean stop (SIGINT, SIGTERM or ``--duration-s``), 2 for a usage error or a port in use.
+Exit status: 0 after a clean stop (SIGINT, SIGTERM or ``--duration-s``), 2 for a usage error (a host that does not
+resolve, a key file open to others, a bad signing state file) or a port in use.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from types import FrameType  # noqa: E402
 
 from flightcore.wire.endpoint import Endpoint, EndpointError  # noqa: E402
 from flightcore.wire.signing import SigningKeyError, load_key  # noqa: E402
+from flightcore.wire.signing_state import SigningStateError, default_state_path  # noqa: E402
 from sitl.mav.links import PortInUseError  # noqa: E402
 from sitl.mav.pacing import LOCKSTEP_DEAD_MAN_S  # noqa: E402
 from sitl.mav.params import FlightConfig  # noqa: E402
@@ -95,7 +97,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--signing-key",
         metavar="FILE",
         default=None,
-        help="MAVLink 2 signing key (64 hex digits, 32 bytes or a passphrase): sign output, accept signed input only",
+        help="MAVLink 2 signing key (64 hex digits, 32 bytes or a passphrase; mode 600): sign output, accept signed "
+        "input only",
+    )
+    ap.add_argument(
+        "--signing-state",
+        metavar="FILE",
+        default=None,
+        help="with --signing-key: where the highest accepted signing timestamp is kept across restarts (default "
+        "KEYFILE.sitl-timestamp, next to the key)",
     )
     ap.add_argument("--verbose", action="store_true", help="print STATUSTEXT and lockstep events on stderr")
     return ap
@@ -114,8 +124,14 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         truth_out = args.truth_out or Endpoint.parse(DEFAULT_TRUTH_OUT)
         if truth_out.kind != "udpout":
             raise EndpointError(f"--truth-out takes udpout:HOST:PORT, got {truth_out}")
+    for option, eps in (("--out", outs), ("--listen", args.listen), ("--truth-out", (truth_out,) if truth_out else ())):
+        for ep in eps:
+            ep.resolve(option)  # a host that does not resolve: a usage error now, not a socket error later
     scenario = load_scenario(args.scenario, sensors=args.sensors)
     key = load_key(args.signing_key) if args.signing_key is not None else None
+    state = None
+    if key is not None:
+        state = args.signing_state or str(default_state_path(args.signing_key, "sitl"))
     return ServerOptions(
         scenario=scenario,
         seed=args.seed,
@@ -130,6 +146,7 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         lockstep_timeout_s=args.lockstep_timeout_s,
         config=FlightConfig(),
         signing_key=key,
+        signing_state=state,
     )
 
 
@@ -143,6 +160,9 @@ def main(argv: list[str] | None = None) -> int:
     log = (lambda s: print(f"{PROG}: {s}", file=sys.stderr, flush=True)) if args.verbose else None
     try:
         server = SitlServer(opts, log)
+    except SigningStateError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except PortInUseError as exc:
         print(f"{PROG}: {exc.strerror}", file=sys.stderr)
         return EXIT_USAGE

@@ -11,7 +11,9 @@ MAVProxy-format telemetry log (``TLog``).
 With a signing key (``flightcore.wire.signing``) every packet sent is signed (each link has its own link id, one
 timestamp clock for all) and every packet received is verified; what the verifier refuses is counted there and
 never reaches the vehicle (nor the tlog). A ``udpin`` peer becomes a link only with its first accepted
-message, and at most ``MAX_LISTEN_PEERS`` of them are kept (the one heard least recently makes room).
+message, with a key only with its first signed one (an unsigned HEARTBEAT would otherwise buy a keyless peer
+our signed telemetry, to relay to the companion as if it came from us), and at most ``MAX_LISTEN_PEERS`` of
+them are kept (the one heard least recently makes room).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from flightcore.wire import COMPONENT_ID, SYSTEM_ID, mavlink
 from flightcore.wire.endpoint import Endpoint
 from flightcore.wire.fastparse import new_parser, reset_parser
 from flightcore.wire.framing import Packed, frame_v2
-from flightcore.wire.signing import ACCEPTED, IFLAG_SIGNED, Signer, Verifier
+from flightcore.wire.signing import ACCEPTED, IFLAG_SIGNED, Signer, Verdict, Verifier
 
 MAX_DATAGRAM_BYTES = 1200
 """Largest datagram we build from batched messages (a single bigger message still goes alone)."""
@@ -101,6 +103,8 @@ class Link:
         self.rx_errors = 0
         self.rx_rejected = 0
         """Packets refused by the signature check (the verifier counts them by reason)."""
+        self.signed_in_last = 0
+        """Messages of the latest parsed datagram that were signed with the key (not merely allowed unsigned)."""
         self.rx_seq = 0
         """When this link last delivered a message (LinkSet's receive counter)."""
         self.tx_packets = 0
@@ -158,17 +162,22 @@ class Link:
             reset_parser(p)
         good = []
         verifier = None if self.security is None else self.security.verifier
+        signed = 0
         for m in msgs:
             if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                 self.rx_errors += 1
                 continue
-            if verifier is not None and verifier.check(m.get_msgbuf(), m.get_msgId()) not in ACCEPTED:
-                self.rx_rejected += 1
-                continue
+            if verifier is not None:
+                verdict = verifier.check(m.get_msgbuf(), m.get_msgId())
+                if verdict not in ACCEPTED:
+                    self.rx_rejected += 1
+                    continue
+                signed += verdict is Verdict.SIGNED
             good.append(m)
             if self.tlog is not None:
                 self.tlog.write(m.get_msgbuf())
         self.rx_packets += len(good)
+        self.signed_in_last = signed
         return good
 
 
@@ -291,10 +300,13 @@ class LinkSet:
                 except OSError:  # e.g. ICMP port unreachable reported on a udpout socket
                     continue
                 link = self._out_by_sock.get(sock) or self._in_links.get((sock, addr))
-                msgs = (link or self._probes[sock]).parse(data)
+                reader = link if link is not None else self._probes[sock]
+                msgs = reader.parse(data)
                 if not msgs:
                     continue
                 if link is None:
+                    if self.security is not None and not reader.signed_in_last:
+                        continue  # unsigned (HEARTBEAT, RADIO_STATUS): a keyless peer is never a link
                     link = self._new_in_link(sock, addr)
                 self._rx_seq += 1
                 link.rx_seq = self._rx_seq

@@ -19,6 +19,7 @@ from flightcore.wire import SYSTEM_ID, mavlink
 from flightcore.wire.endpoint import Endpoint
 from flightcore.wire.protocol import STATUSTEXT_LEN
 from flightcore.wire.signing import Signer, Verifier
+from flightcore.wire.signing_state import TimestampStore
 from sitl.mav import params as P
 from sitl.mav.commands import CommandHandlers
 from sitl.mav.copter import Copter
@@ -41,8 +42,9 @@ from sitl.params import Scenario
 
 UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 """With a signing key, the only messages accepted unsigned: they change nothing in the vehicle. RADIO_STATUS as
-ArduPilot (radios cannot sign); HEARTBEAT so that a ``--listen`` peer without the key can still become a link
-and watch (signing authenticates, it does not hide the telemetry)."""
+ArduPilot (radios cannot sign); HEARTBEAT from a peer that is already a link. An unsigned peer never becomes a
+``--listen`` link (``LinkSet``): it would get signed telemetry to relay to the companion as if it were us."""
+SIGNING_STATE_OPTION = "--signing-state"
 SIGNING_TEXT_PERIOD_US = 1_000_000
 """At most one STATUSTEXT per second (simulation time) about refused packets."""
 
@@ -63,6 +65,8 @@ class ServerOptions:
     config: P.FlightConfig = field(default_factory=P.FlightConfig)
     signing_key: bytes | None = None
     """32-byte MAVLink 2 signing key: sign everything sent, accept only signed input (``UNSIGNED_ACCEPTED``)."""
+    signing_state: str | None = None
+    """With a key: the file keeping the highest accepted signing timestamp across restarts (``signing_state``)."""
 
 
 @dataclass
@@ -88,11 +92,16 @@ class SitlServer:
         self.bad_messages = 0
         self.bad_telemetry = 0
         """Stream messages not sent because the state did not fit their fields."""
-        self.tlog = TLog(opts.tlog, lambda: SIM_EPOCH_UNIX_US + self.now_us) if opts.tlog else None
         self.security: Security | None = None
+        self.signing_state: TimestampStore | None = None
         if opts.signing_key is not None:
+            floor = 0
+            if opts.signing_state is not None:
+                self.signing_state = TimestampStore(opts.signing_state, opts.signing_key, SIGNING_STATE_OPTION)
+                floor = self.signing_state.load()  # SigningStateError: the caller's usage error
             signer = Signer(opts.signing_key)
-            self.security = Security(signer, Verifier(signer, UNSIGNED_ACCEPTED))
+            self.security = Security(signer, Verifier(signer, UNSIGNED_ACCEPTED, floor))
+        self.tlog = TLog(opts.tlog, lambda: SIM_EPOCH_UNIX_US + self.now_us) if opts.tlog else None
         self._signing_reported = 0
         self._signing_text_us = -SIGNING_TEXT_PERIOD_US
         try:
@@ -151,6 +160,8 @@ class SitlServer:
             link.queue(msg)
 
     def close(self) -> None:
+        if self.signing_state is not None and self.security is not None:
+            self.signing_state.save(self.security.verifier.highest)
         self.truth.close()
         if self.tlog is not None:
             self.tlog.close()
@@ -184,6 +195,9 @@ class SitlServer:
             line += f"; FTP requests refused {self.ftp.refused}"
         if self.security is not None:
             line += "; " + self.security.verifier.summary()
+        st = self.signing_state
+        if st is not None and st.errors:
+            line += f"; signing state not saved {st.errors} time(s): {st.last_error}"
         return line
 
     def _loop(self, c: Copter, tick_us: int, frame_us: int, end_us: int | None) -> None:
@@ -210,6 +224,8 @@ class SitlServer:
         snap: Snapshot | None = None
         heartbeat = now % HEARTBEAT_US == 0
         marker = frame and self.opts.lockstep
+        if heartbeat:
+            self._save_signing_state()
         if marker:
             self.pacer.mark_frame(now)
         for link in self.links.links:
@@ -241,6 +257,7 @@ class SitlServer:
     def _repeat_frame(self) -> None:
         """The frame being waited at, again (lockstep): HEARTBEAT to every link, SYSTEM_TIME (the frame marker)
         to those with streams, so a client that lost the frame or has just started can find us and answer it."""
+        self._save_signing_state()
         snap = self.builder.snapshot(self.now_us)
         hb, marker = self._build(ID_HEARTBEAT, snap), self._build(ID_SYSTEM_TIME, snap)
         for link in self.links.links:
@@ -272,8 +289,15 @@ class SitlServer:
                 break
         if self.security is not None:
             self._report_signing(self.security.verifier)
+            self._save_signing_state()
         self.links.flush()
         return answered
+
+    def _save_signing_state(self) -> None:
+        """Save the highest accepted signing timestamp if it grew (at most once per ``SAVE_PERIOD_S`` of wall
+        time): after input, and with every HEARTBEAT, so the last command before a quiet spell is saved too."""
+        if self.signing_state is not None and self.security is not None:
+            self.signing_state.update(self.security.verifier.highest)
 
     def _report_signing(self, v: Verifier) -> None:
         """A STATUSTEXT about newly refused packets, at most once per ``SIGNING_TEXT_PERIOD_US``."""
