@@ -2,7 +2,8 @@
 
 Example: ``python -m companion udpin:0.0.0.0:14540 --mission five_stage.waypoints --attenuation improved``.
 See ``docs/companion.md``. Exit status: 0 mission flown and landed (or stopped by SIGINT/SIGTERM), 1 internal
-error, 2 usage error or bad mission/config (``file:line: reason``, nothing is flown), 3 link lost with
+error, 2 usage error or bad mission/config (``file:line: reason``, nothing is flown; also a host that does not
+resolve, a key file open to others, a bad signing state file), 3 link lost with
 ``--exit-on-link-loss``, 4 the autopilot refused GUIDED/arm/take-off or its streams, 5 flight ended after the pilot
 took over (or the vehicle disarmed in flight).
 """
@@ -31,6 +32,7 @@ from flightcore.config import ScenarioError  # noqa: E402
 from flightcore.missionfile import MissionError  # noqa: E402
 from flightcore.wire.endpoint import Endpoint, EndpointError  # noqa: E402
 from flightcore.wire.signing import SigningKeyError, load_key  # noqa: E402
+from flightcore.wire.signing_state import SigningStateError, TimestampStore, default_state_path  # noqa: E402
 
 PROG = "payload-companion"
 
@@ -83,7 +85,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--signing-key",
         metavar="FILE",
         default=None,
-        help="MAVLink 2 signing key (64 hex digits, 32 bytes or a passphrase): sign all we send, accept only signed",
+        help="MAVLink 2 signing key (64 hex digits, 32 bytes or a passphrase; mode 600): sign all we send, accept "
+        "only signed",
+    )
+    ap.add_argument(
+        "--signing-state",
+        metavar="FILE",
+        default=None,
+        help="with --signing-key: where the highest accepted signing timestamp is kept across restarts (default "
+        "KEYFILE.companion-timestamp, next to the key)",
     )
     ap.add_argument("--system-id", type=int, default=1, help="our MAVLink system id")
     ap.add_argument("--component-id", type=int, default=191, help="our MAVLink component id (onboard computer)")
@@ -105,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def options_from_args(a: argparse.Namespace) -> DaemonOptions:
-    Endpoint.parse(a.endpoint)
+    Endpoint.parse(a.endpoint).resolve("ENDPOINT")  # a host that does not resolve: exit 2 now, not a silent wait
     config = a.config or (config_for_scenario(a.scenario_hint) if a.scenario_hint else "default")
     fs = replace(
         FailsafeParams(),
@@ -147,8 +157,15 @@ def main(argv: list[str] | None = None) -> int:
     except (EndpointError, MissionError, ScenarioError, SigningKeyError, ValueError, OSError) as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    state = None
+    if key is not None:
+        state = TimestampStore(args.signing_state or default_state_path(args.signing_key, "companion"), key,
+                               "--signing-state")
     try:
-        link = MavlinkLink(Endpoint.parse(opts.endpoint), opts.system_id, opts.component_id, key)
+        link = MavlinkLink(Endpoint.parse(opts.endpoint), opts.system_id, opts.component_id, key, state)
+    except (EndpointError, SigningStateError) as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except OSError as exc:
         print(f"{PROG}: cannot open {opts.endpoint}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE

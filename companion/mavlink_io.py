@@ -4,8 +4,10 @@
 counts and drops what does not parse, and remembers where each system/component last sent from, so replies go
 to the autopilot and not to whoever else writes to our port. With a signing key it signs everything it sends and
 drops (and counts) every message that is not signed with that key, replayed ones included (only RADIO_STATUS is
-accepted unsigned, as ArduPilot does: a HEARTBEAT chooses the autopilot's address, so it must be signed). The
-functions below it are pure: MAVLink messages
+accepted unsigned, as ArduPilot does: a HEARTBEAT chooses the autopilot's address, so it must be signed); each
+message it returns carries the signature's link id (``rx_link_id``, None unsigned), and with a ``TimestampStore``
+the highest accepted timestamp is saved (at most once per second, and at ``close``) so that telemetry captured
+before a restart is refused after it. The functions below it are pure: MAVLink messages
 (NED, body FRD, ms/µs of boot time) in, ``flightcore.records`` types (z-up world, body FLU, seconds) out, and back.
 Every frame conversion goes through ``flightcore.frames``.
 """
@@ -31,7 +33,8 @@ from flightcore.units import MS_PER_S, US_PER_S  # noqa: E402
 from flightcore.wire.endpoint import Endpoint  # noqa: E402
 from flightcore.wire.fastparse import DatagramDecoder, new_parser, reset_parser  # noqa: E402
 from flightcore.wire.protocol import LOCKSTEP_NAME, MASK_POS_VEL_ACC_YAW, MASK_POS_YAW, STATUSTEXT_LEN  # noqa: E402
-from flightcore.wire.signing import ACCEPTED, Signer, Verifier  # noqa: E402
+from flightcore.wire.signing import ACCEPTED, Signer, Verifier, signature_link_id  # noqa: E402
+from flightcore.wire.signing_state import TimestampStore  # noqa: E402
 
 RECV_BYTES = 65535
 SOCKET_BUFFER_BYTES = 1 << 20
@@ -70,10 +73,16 @@ class MavlinkLink:
 
     Every message returned by ``poll`` carries ``rx_s`` (perf_counter at its datagram's arrival) and
     ``rx_addr``. ``signing_key`` (32 bytes): sign what we send, return only what is signed with it.
+    ``signing_state``: keeps the highest accepted timestamp across restarts (its ``load`` gives the floor).
+    A ``udpout`` host is resolved here once (``EndpointError`` naming it if it does not resolve).
     """
 
-    def __init__(self, endpoint: Endpoint, system_id: int, component_id: int, signing_key: bytes | None = None) -> None:
+    def __init__(self, endpoint: Endpoint, system_id: int, component_id: int, signing_key: bytes | None = None,
+                 signing_state: TimestampStore | None = None) -> None:
         self.endpoint = endpoint
+        peer = endpoint.resolve("ENDPOINT") if endpoint.kind == "udpout" else None
+        self.signing_state = signing_state if signing_key is not None else None
+        floor = self.signing_state.load() if self.signing_state is not None else 0  # SigningStateError
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
             with contextlib.suppress(OSError):
@@ -87,7 +96,7 @@ class MavlinkLink:
             self.sock.close()
             raise
         self.sock.setblocking(False)
-        self.peer: tuple[str, int] | None = (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
+        self.peer: tuple[str, int] | None = peer
         self.enc = mavlink.MAVLink(None, system_id, component_id)
         self.parser = new_parser()
         self.decoder = DatagramDecoder(self.parser)
@@ -101,7 +110,7 @@ class MavlinkLink:
         self.tx_messages = 0
         self.tx_errors = 0
         self.signer = Signer(signing_key) if signing_key is not None else None
-        self.verifier = Verifier(self.signer, UNSIGNED_ACCEPTED) if self.signer is not None else None
+        self.verifier = Verifier(self.signer, UNSIGNED_ACCEPTED, floor) if self.signer is not None else None
         """With a key: every verdict counted (``verifier.rejected``: messages dropped as unsigned/forged/replayed)."""
         self.last_send_s = 0.0
         """perf_counter just before the latest sendto (the moment a setpoint leaves us)."""
@@ -111,10 +120,18 @@ class MavlinkLink:
         return int(self.sock.getsockname()[1])
 
     def close(self) -> None:
+        if self.signing_state is not None and self.verifier is not None:
+            self.signing_state.save(self.verifier.highest)
         self.sock.close()
 
     def poll(self, timeout_s: float) -> list[Any]:
         """Every message waiting now, waiting up to ``timeout_s`` for the first datagram."""
+        out = self._poll(timeout_s)
+        if self.signing_state is not None and self.verifier is not None:
+            self.signing_state.update(self.verifier.highest)
+        return out
+
+    def _poll(self, timeout_s: float) -> list[Any]:
         out: list[Any] = []
         if self.spin_s > 0.0 and timeout_s > 0.0:
             spin = min(self.spin_s, timeout_s)
@@ -164,11 +181,14 @@ class MavlinkLink:
             if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                 bad = True
                 continue
-            if self.verifier is not None and self.verifier.check(m.get_msgbuf(), m.get_msgId()) not in ACCEPTED:
+            buf = m.get_msgbuf()
+            if self.verifier is not None and self.verifier.check(buf, m.get_msgId()) not in ACCEPTED:
                 continue
             m.rx_s = rx_s
             m.rx_addr = addr
-            self.addr_of[(m.get_srcSystem(), m.get_srcComponent())] = addr
+            m.rx_link_id = None if self.verifier is None else signature_link_id(buf)
+            if self.verifier is None or m.rx_link_id is not None:  # an unsigned message places nobody
+                self.addr_of[(m.get_srcSystem(), m.get_srcComponent())] = addr
             out.append(m)
             self.rx_messages += 1
         self.bad_datagrams += bad

@@ -1,9 +1,12 @@
 """The autopilot session: who the autopilot is, how to talk to it, and what to put back when we leave.
 
 Trust and addressing: the autopilot is the system/component of the first autopilot HEARTBEAT, at the address it
-came from. Messages with its ids from any other address are counted (``spoofed_messages``) and ignored; the
-address only changes while the link is lost (an autopilot restarted on another port). Messages of any other
-system are counted as ``foreign_messages``.
+came from, and with signing on the signature's link id too (the autopilot's channel towards us). Messages with
+its ids from any other address, or signed for another of its links, are counted (``spoofed_messages``) and
+ignored; the address only changes while the link is lost (an autopilot restarted on another port), and then
+only to a HEARTBEAT of the same link id: a peer without the key that relays what the autopilot signed for
+another link (a ground-station port it bound) never becomes our autopilot. Messages of any other system are
+counted as ``foreign_messages``.
 
 Protocol: COMMAND_LONG -> COMMAND_ACK and PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE, each sent again after
 ``REQUEST_TIMEOUT_S`` up to ``REQUEST_RETRIES`` times; whatever else arrives meanwhile is kept in ``backlog`` for
@@ -77,6 +80,8 @@ class AutopilotSession:
         self.ap_addr: tuple[str, int] | None = None
         """Where the autopilot's first HEARTBEAT came from: its messages from anywhere else are spoofed (the
         address changes only while the link is lost, to the address of the heartbeat that ends the loss)."""
+        self.ap_link_id: int | None = None
+        """With signing: the link id the autopilot's first HEARTBEAT was signed with (``rx_link_id``); fixed."""
         self.foreign_messages = 0
         self.spoofed_messages = 0
         self.backlog: list[Any] = []
@@ -96,10 +101,11 @@ class AutopilotSession:
                 continue
             ids = (m.get_srcSystem(), m.get_srcComponent())
             addr = getattr(m, "rx_addr", None)
+            link_id = getattr(m, "rx_link_id", None)
             if self.ap is None and m.type not in NOT_AUTOPILOTS and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-                self.ap, self.ap_addr = ids, addr
-            if self.ap != ids:
-                continue
+                self.ap, self.ap_addr, self.ap_link_id = ids, addr, link_id
+            if self.ap != ids or link_id != self.ap_link_id:
+                continue  # another system, or the autopilot's packets for another link (relayed: spoofed)
             if addr != self.ap_addr:
                 if not self.following():
                     continue  # spoofed (counted when screened)
@@ -115,6 +121,7 @@ class AutopilotSession:
             self.ap is not None
             and (m.get_srcSystem(), m.get_srcComponent()) == self.ap
             and getattr(m, "rx_addr", None) == self.ap_addr
+            and getattr(m, "rx_link_id", None) == self.ap_link_id
         )
 
     def screen(self, m: Any) -> bool:
