@@ -45,8 +45,10 @@ FLIGHT_TIMEOUT_S = 60.0
 
 
 def _key_file(tmp: Path, key: bytes = KEY, name: str = "key") -> Path:
+    """A key file only its owner may read (as ``load_key`` requires)."""
     path = tmp / name
     path.write_text(key.hex() + "\n")
+    path.chmod(0o600)
     return path
 
 
@@ -79,6 +81,7 @@ def test_key_file_forms_and_errors(tmp_path: Path) -> None:
 def test_bad_key_file_is_a_usage_error_with_one_line(module: str, tmp_path: Path) -> None:
     empty = tmp_path / "empty.key"
     empty.write_text("")
+    empty.chmod(0o600)
     for path in (tmp_path / "missing.key", empty):
         r = subprocess.run(
             [sys.executable, "-m", module, "--signing-key", str(path)],
@@ -229,7 +232,7 @@ def test_sitl_obeys_only_the_key(start_sitl, tmp_path: Path) -> None:
         time.sleep(0.3)
         assert _state(good) == before
         monitor.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-        assert monitor.wait_heartbeat(5) is not None  # an unsigned HEARTBEAT: a read-only link
+        assert monitor.poll(1.0) == []  # an unsigned HEARTBEAT is allowed, but makes no link: nothing to relay
         n_unsigned += _rogue_attempts(monitor)
         assert _state(good) == before
         warn = good.recv_match("STATUSTEXT", lambda m: m.text.startswith("Signing: "), 5)
