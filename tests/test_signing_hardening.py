@@ -107,6 +107,8 @@ def test_replay_after_sitl_restart_is_refused(stop: str, tmp_path: Path) -> None
     counts = _summary_counts((tmp_path / "sitl2.out").read_text())
     assert counts["before restart"] == len(captured) and counts["signed"] == n_good, counts
     assert _saved(state) >= max(map(_timestamp, good.sent))
+    print(f"{stop}: {len(captured)} captured packets replayed after the restart, {counts['before restart']} refused "
+          f"as before restart; {n_good} new signed packets obeyed")
 
 
 # ------------------------------------------------------------------ 2. a keyless relay
@@ -176,7 +178,10 @@ def test_keyless_relay_is_never_the_companions_autopilot_at_start(tmp_path: Path
         relay.close()
     assert from_sitl == 0, "the SITL made an unsigned peer a link and streamed to it"
     assert from_comp == 0 and "autopilot 1/1 found" not in (tmp_path / "companion.out").read_text()
-    assert _summary_counts((tmp_path / "sitl.out").read_text())["unsigned allowed"] >= 1
+    n_hb = _summary_counts((tmp_path / "sitl.out").read_text())["unsigned allowed"]
+    assert n_hb >= 1
+    print(f"relay at start: {n_hb} unsigned HEARTBEATs to the SITL; got {from_sitl} datagrams from it, "
+          f"{from_comp} from the companion")
 
 
 def test_keyless_relay_never_takes_over_after_link_loss(tmp_path: Path) -> None:
@@ -222,6 +227,8 @@ def test_keyless_relay_never_takes_over_after_link_loss(tmp_path: Path) -> None:
     out = (tmp_path / "companion.out").read_text()
     assert relay.got == [] and "following it" not in out, out
     assert "signing:" in out and "autopilot 1/1 found" in out
+    print(f"relay after link loss: {len(heartbeats)} signed HEARTBEATs of the SITL's link 1 sent; the companion "
+          f"sent it {len(relay.got)} datagrams")
 
 
 # ------------------------------------------------------------------ 3. key file permissions
