@@ -8,12 +8,12 @@ ground; the payload hangs below it in the model), so each flight is a reproducib
 starts at the takeoff. A takeoff starts on the next telemetry-frame boundary, so the sensors sample on the
 frame clock. The vehicle is read through its frozen ``VehicleState`` only.
 
-GUIDED targets are checked by ``sitl.mav.guided`` (refusals are counted by reason and reported by a STATUSTEXT
-at most once a second: ArduCopter does not acknowledge SET_POSITION_TARGET_LOCAL_NED); stops and LAND's entry
-are ``sitl.mav.ramp.VelocityRamp``s; touchdown is ``sitl.mav.landing.LandDetector``'s. Failsafes on missing
-targets: GUID_TIMEOUT (ArduCopter's) drops the velocity and acceleration of a target not renewed in time, so
-the vehicle stops and holds; PLD_FS_GUID_TIME (this SITL's) switches a GUIDED flight that had targets to LAND
-once none came for that long.
+GUIDED targets are checked by ``sitl.mav.guided`` (refusals counted by reason and reported by a STATUSTEXT at
+most once a second: ArduCopter does not acknowledge SET_POSITION_TARGET_LOCAL_NED) and kept in the flight envelope
+by ``sitl.mav.limiter``; ``sitl.mav.crash`` disarms a crashed vehicle; stops and LAND's entry are
+``sitl.mav.ramp.VelocityRamp``s; touchdown is ``sitl.mav.landing.LandDetector``'s. Failsafes on missing targets:
+GUID_TIMEOUT (ArduCopter's) drops the velocity and acceleration of a target not renewed in time, so the vehicle
+stops and holds; PLD_FS_GUID_TIME (this SITL's) lands a GUIDED flight that had targets once none came for that long.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from flightcore.trajectory import MinJerkLine, min_jerk_duration_s
 from flightcore.units import US_PER_S
 from flightcore.wire import mavlink
 from sitl.mav import ground
+from sitl.mav.crash import CRASH_TEXT, CrashCheck
 from sitl.mav.guided import (
     FENCE,
     MALFORMED,
@@ -37,6 +38,7 @@ from sitl.mav.guided import (
     resolve,
 )
 from sitl.mav.landing import LAND_DETECT_Z_M, LandDetector, Landing
+from sitl.mav.limiter import GuidedLimiter
 from sitl.mav.params import ParamState
 from sitl.mav.ramp import LAND_ACCEL_Z_M_S2, VelocityRamp
 from sitl.sim import Vehicle
@@ -94,6 +96,9 @@ class Copter:
         self._ground_pose = (0.0, 0.0, 0.0, 0.0)
         self._land_detector = LandDetector()
         self._last_reject_text_us = -REJECT_TEXT_PERIOD_US
+        self.limiter = GuidedLimiter(self.tick_us / US_PER_S)  # the envelope between client targets and autopilot
+        self.crash_check = CrashCheck()
+        self.crash_reason: str | None = None  # why this flight crashed (None: it did not)
 
     # ----------------------------------------------------------------- state seen on MAVLink
     @property
@@ -109,10 +114,6 @@ class Copter:
     @property
     def rejected_targets(self) -> int:
         return sum(self.rejections.values())
-
-    @property
-    def flight_time_s(self) -> float:
-        return self.vehicle.t_s
 
     def telemetry(self, now_us: int) -> Telemetry:
         """The published measurements at boot time ``now_us``, sample times in vehicle time.
@@ -194,14 +195,15 @@ class Copter:
         self._disarm_now("Disarming motors")
         return RESULT_ACCEPTED
 
-    def _disarm_now(self, text: str) -> None:
+    def _disarm_now(self, text: str, severity: int = SEV_INFO) -> None:
+        self.limiter.reset()
         self.armed = False
         self.flying = False
         self.shaping = None
         self.takeoff = None
         self.takeoff_alt_m = None
         self.landed_since_us = None
-        self.notify(SEV_INFO, text)
+        self.notify(severity, text)
 
     def request_takeoff(self, alt_m: float) -> int:
         """MAV_CMD_NAV_TAKEOFF (altitude above home, m): ArduCopter's ``do_user_takeoff`` conditions."""
@@ -231,13 +233,13 @@ class Copter:
             return self._reject(problem, hold=problem == MALFORMED)
         if not self.flying:
             return TargetResult.IGNORED  # on the ground GUIDED keeps the vehicle there
-        res = resolve(g, self.vehicle.state(), self.params.config)
+        res = resolve(g, st := self.vehicle.state(), self.params.config)
         if isinstance(res, str):
             return self._reject(res)
         t = self.vehicle.t_s
         self.takeoff = None
         self.takeoff_alt_m = None
-        self.vehicle.set_target(res.target)
+        self.vehicle.set_target(self.limiter.accept(res.target, res.kind, st, self.params))
         self.shaping = None
         self.target_kind = res.kind
         self.target_t_s = t
@@ -264,6 +266,7 @@ class Copter:
         """Target ``pos_m`` moving at ``vel0_m_s`` now, at ``vel1_m_s`` after a ``VelocityRamp``."""
         t = self.vehicle.t_s
         ramp = VelocityRamp.start(t, pos_m, vel0_m_s, vel1_m_s, self.vehicle.state().target_yaw_rad, accel_z_m_s2)
+        self.limiter.reset()
         self.shaping = None if ramp.done(t) else ramp
         self.vehicle.set_target(ramp.target(t))
         self.target_kind = TargetKind.NONE
@@ -299,6 +302,9 @@ class Copter:
         self.target_kind = TargetKind.NONE
         self.setpoint_t_s = None
         self.shaping = None
+        self.limiter.reset()
+        self.crash_check.reset()
+        self.crash_reason = None
 
     def step(self, now_us: int) -> None:
         """One autopilot period starting at boot time ``now_us``: flight logic, then the physics if flying."""
@@ -334,8 +340,14 @@ class Copter:
                 self._land_logic(t)
             else:
                 self._target_timeouts(t)
+            if (limited := self.limiter.tick(veh.state(), self.params, now_us % self.frame_us == 0)) is not None:
+                veh.set_target(limited)  # the envelope limits the client's target
         veh.tick()
         self._detect_landing()
+        if self.flying and self.params.config.crash_check and now_us % self.frame_us == 0:
+            self.crash_reason = self.crash_check.update(veh.state())
+            if self.crash_reason is not None:
+                self._disarm_now(CRASH_TEXT, SEV_CRITICAL)
 
     def _target_timeouts(self, t: float) -> None:
         """GUID_TIMEOUT (stop: velocity and acceleration dropped) and PLD_FS_GUID_TIME (LAND)."""

@@ -5,7 +5,7 @@ and BODY_OFFSET_NED; any of the x/y/z (vx/vy/vz, afx/afy/afz) ignore bits ignore
 combinations are position, velocity(+acceleration), acceleration, and position+velocity(+acceleration). An
 unknown frame, a force target or an empty combination is ``MALFORMED`` (ArduCopter stops the vehicle). The
 values are checked too: a non-finite used field, a velocity or acceleration above PLD_TGT_VMAX/AMAX, a position
-outside the fence box (PLD_FENCE_*) or further than PLD_TGT_JUMP from the held target is refused and the
+outside the fence (FENCE_*, PLD_FENCE_* box) or further than PLD_TGT_JUMP from the held target is refused and the
 vehicle keeps its last valid target. Pure functions of the message, the ``VehicleState`` and the settings;
 NED <-> world conversions go through ``flightcore.frames`` only.
 """
@@ -26,6 +26,7 @@ from flightcore.wire.protocol import (
     YAW_IGNORE,
     YAW_RATE_IGNORE,
 )
+from sitl.envelope import FENCE_ALT_MAX, FENCE_ALT_MIN, FENCE_CIRCLE, FENCE_POLYGON
 from sitl.mav.params import FlightConfig
 from sitl.state import VehicleState
 
@@ -107,17 +108,22 @@ def _dist(a: tuple[float, ...], b: tuple[float, ...]) -> float:
 
 
 def fence_violation(cfg: FlightConfig, pos_world: Vec3) -> str | None:
-    """Which edge of the fence box a world position (x north, y west, z up, from home) is beyond, or None."""
+    """Which fence (FENCE_TYPE: box, circle, floor, ceiling) a world position (x north, y west, z up, from home)
+    is beyond, or None."""
     if not cfg.fence_enable:
         return None
     north, east, down = world_to_ned(*pos_world)
-    for name, v, lo, hi in (
-        ("north", north, cfg.fence_north_min_m, cfg.fence_north_max_m),
-        ("east", east, cfg.fence_east_min_m, cfg.fence_east_max_m),
-        ("altitude", -down, cfg.fence_alt_min_m, cfg.fence_alt_max_m),
-    ):
+    ft = cfg.fence_type
+    edges = [("altitude", -down, cfg.fence_alt_min_m if ft & FENCE_ALT_MIN else -math.inf,
+              cfg.fence_alt_max_m if ft & FENCE_ALT_MAX else math.inf)]  # fmt: skip
+    if ft & FENCE_POLYGON:
+        edges[:0] = [("north", north, cfg.fence_north_min_m, cfg.fence_north_max_m),
+                     ("east", east, cfg.fence_east_min_m, cfg.fence_east_max_m)]  # fmt: skip
+    for name, v, lo, hi in edges:
         if not lo <= v <= hi:
             return f"{name} {v:.1f} m outside [{lo:g}, {hi:g}]"
+    if ft & FENCE_CIRCLE and math.hypot(north, east) > cfg.fence_radius_m:
+        return f"radius {math.hypot(north, east):.1f} m beyond {cfg.fence_radius_m:g}"
     return None
 
 
@@ -139,7 +145,7 @@ def value_problem(cfg: FlightConfig, pos: Vec3 | None, vel: Vec3, acc: Vec3, hel
     if _norm(vel) > cfg.target_speed_max_m_s or _norm(acc) > cfg.target_accel_max_m_s2:
         return LIMIT
     if pos is None:
-        return None  # velocity/acceleration targets start from where the vehicle is: not fenced
+        return None  # velocity/acceleration targets start from where the vehicle is: the envelope limits them
     if fence_violation(cfg, pos) is not None:
         return FENCE
     if cfg.target_jump_max_m > 0.0 and _dist(pos, held_pos) > cfg.target_jump_max_m:

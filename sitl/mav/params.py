@@ -30,6 +30,8 @@ _CHANNELS = ("position", "velocity", "attitude", "rates", "accel", "gyro", "thru
 FENCE_SPAN_M = 1e5
 """Bounds of the fence box edges and of the jump limit (m)."""
 FENCE_ALT_SPAN_M = 1e4
+FENCE_MARGIN_MAX_M = 100.0
+MOTOR_LAG_MAX_S = 2.0
 TARGET_LIMIT_MAX = 1000.0
 """Upper bound of PLD_TGT_VMAX (m/s) and PLD_TGT_AMAX (m/s/s)."""
 FS_TIME_MAX_S = 600.0
@@ -38,7 +40,7 @@ BATT_VOLTAGE_MAX_V = 100.0
 FENCE_PAIRS = (
     ("PLD_FENCE_NMIN", "PLD_FENCE_NMAX"),
     ("PLD_FENCE_EMIN", "PLD_FENCE_EMAX"),
-    ("PLD_FENCE_ALTMIN", "PLD_FENCE_ALTMAX"),
+    ("FENCE_ALT_MIN", "FENCE_ALT_MAX"),
 )
 """(lower, upper) edges of the fence box: a change that puts one past the other is refused."""
 
@@ -57,7 +59,19 @@ class FlightConfig:
     home_lon_deg: float = -47.9
     home_alt_m: float = 0.0
     fence_enable: int = 1
-    """GUIDED position targets (and the take-off altitude) must lie in the box below (0: no box)."""
+    """FENCE_ENABLE: GUIDED targets are kept inside the fence, position targets outside it refused (0: no fence)."""
+    fence_type: int = 15
+    """FENCE_TYPE bits (ArduPilot's): 1 ceiling, 2 circle, 4 polygon (here the box), 8 floor. ArduPilot's default
+    is 7; this SITL's box always had a floor, so 15."""
+    fence_radius_m: float = 300.0
+    fence_margin_m: float = 2.0
+    """FENCE_MARGIN: the envelope keeps targets (and their stopping paths) this far inside the fence."""
+    wpnav_accel_cm_s2: float = 250.0
+    """Horizontal acceleration of a limited target (and its braking before the fence)."""
+    wpnav_accel_z_cm_s2: float = 250.0
+    """Vertical acceleration of a limited target (ArduPilot's default is 100; this SITL's stops use 250)."""
+    crash_check: int = 1
+    """FS_CRASH_CHECK: disarm on a crash (0: off)."""
     fence_north_min_m: float = -300.0
     """The box, north / east of home (NED) and altitude above home, m. ArduPilot's defaults are a 300 m radius
     and -10 .. 100 m of altitude (FENCE_RADIUS, FENCE_ALT_MIN/MAX); the shipped missions stay within 15 m."""
@@ -194,15 +208,20 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
             _spec("SIM_UAV_MASS", _PL + "body.mass_kg", 0.1, 50.0, "kg", "quadrotor mass (without payload)"),
             _spec("SIM_VEL_NOISE", _SN + "velocity.noise_std", 0.0, 10.0, "m/s", "velocity noise std", AT_ARM),
             _spec("WPNAV_SPEED_UP", "config.wpnav_speed_up_cm_s", 10, 1000, "cm/s", "takeoff climb speed"),
-            _spec(
-                "PLD_FENCE_ENABLE",
-                "config.fence_enable",
-                0,
-                1,
-                "",
-                "GUIDED position targets must be inside the fence box (0: off)",
-                ptype=INT8,
-            ),
+            _spec("FENCE_ENABLE", "config.fence_enable", 0, 1, "", "fence on (targets kept inside it) or off (0)",
+                  ptype=INT8),
+            _spec("FENCE_TYPE", "config.fence_type", 0, 15, "", "fence bits: 1 ceiling, 2 circle, 4 box, 8 floor",
+                  ptype=INT8),
+            _spec("FENCE_RADIUS", "config.fence_radius_m", 1.0, FENCE_SPAN_M, "m", "circular fence radius about home"),
+            _spec("FENCE_MARGIN", "config.fence_margin_m", 0.0, FENCE_MARGIN_MAX_M, "m",
+                  "distance targets and their stopping paths keep from the fence"),
+            _spec("WPNAV_ACCEL", "config.wpnav_accel_cm_s2", 50, 2000, "cm/s/s",
+                  "horizontal acceleration of a limited GUIDED target"),
+            _spec("WPNAV_ACCEL_Z", "config.wpnav_accel_z_cm_s2", 50, 2000, "cm/s/s",
+                  "vertical acceleration of a limited GUIDED target"),
+            _spec("FS_CRASH_CHECK", "config.crash_check", 0, 1, "", "disarm on a crash (0: off)", ptype=INT8),
+            _spec("SIM_MOT_LAG", _PL + "actuator.lag_s", 0.0, MOTOR_LAG_MAX_S, "s",
+                  "first-order lag of thrust and torques (slow motors)"),
             _spec("PLD_FENCE_NMIN", "config.fence_north_min_m", -FENCE_SPAN_M, FENCE_SPAN_M, "m",
                   "fence box south edge (north of home)"),
             _spec("PLD_FENCE_NMAX", "config.fence_north_max_m", -FENCE_SPAN_M, FENCE_SPAN_M, "m",
@@ -211,10 +230,10 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
                   "fence box west edge (east of home)"),
             _spec("PLD_FENCE_EMAX", "config.fence_east_max_m", -FENCE_SPAN_M, FENCE_SPAN_M, "m",
                   "fence box east edge (east of home)"),
-            _spec("PLD_FENCE_ALTMIN", "config.fence_alt_min_m", -FENCE_ALT_SPAN_M, FENCE_ALT_SPAN_M, "m",
-                  "fence box floor (above home)"),
-            _spec("PLD_FENCE_ALTMAX", "config.fence_alt_max_m", -FENCE_ALT_SPAN_M, FENCE_ALT_SPAN_M, "m",
-                  "fence box ceiling (above home); also caps the take-off altitude"),
+            _spec("FENCE_ALT_MIN", "config.fence_alt_min_m", -FENCE_ALT_SPAN_M, FENCE_ALT_SPAN_M, "m",
+                  "fence floor (above home; FENCE_TYPE bit 8)"),
+            _spec("FENCE_ALT_MAX", "config.fence_alt_max_m", -FENCE_ALT_SPAN_M, FENCE_ALT_SPAN_M, "m",
+                  "fence ceiling (above home; FENCE_TYPE bit 1); also caps the take-off altitude"),
             _spec("PLD_TGT_JUMP", "config.target_jump_max_m", 0.0, FENCE_SPAN_M, "m",
                   "largest distance of a position target from the held one (0: no limit)"),
             _spec("PLD_TGT_VMAX", "config.target_speed_max_m_s", 0.1, TARGET_LIMIT_MAX, "m/s",

@@ -94,6 +94,8 @@ class SitlServer:
             signer = Signer(opts.signing_key)
             self.security = Security(signer, Verifier(signer, UNSIGNED_ACCEPTED))
         self._signing_reported = 0
+        self._crash_logged = 0
+        """The last flight whose crash is in the truth log."""
         self._signing_text_us = -SIGNING_TEXT_PERIOD_US
         try:
             self.links = LinkSet(list(opts.outs), list(opts.listens), self.tlog, self.security)
@@ -175,7 +177,10 @@ class SitlServer:
         line = (f"stopped at {self.now_us / 1e6:.2f} s; loop cpu {self.cpu_s:.3f} s; {c.flight} flight(s); "
                 f"lockstep answers {pacer.answers}, fallbacks {pacer.fallbacks}; bad datagrams {self.links.rx_errors}, "
                 f"bad messages {self.bad_messages}, rejected targets {c.rejected_targets}"
-                + (f" ({why})" if why else "") + f"; failsafe LAND {c.failsafe_lands}")
+                + (f" ({why})" if why else "") + f"; failsafe LAND {c.failsafe_lands}"
+                + f"; limited targets {c.limiter.engagements}")
+        if c.crash_reason is not None:
+            line += f"; crashed ({c.crash_reason})"
         if self.bad_telemetry:
             line += f"; unsendable telemetry {self.bad_telemetry}"
         if self.links.evicted:
@@ -234,9 +239,11 @@ class SitlServer:
                     link.queue(msg)
             link.flush()
         c = self.copter
-        if frame and c.flying and self.truth.active:
+        crash_row = c.crash_reason is not None and self._crash_logged < c.flight  # the crashed state, once
+        if frame and (c.flying or crash_row) and self.truth.active:
             veh = c.vehicle
-            self.truth.record(now, c.flight, veh.state(), veh.truth(), c.armed, c.mode)
+            self.truth.record(now, c.flight, veh.state(), veh.truth(), c.armed, c.mode, crash_row)
+            self._crash_logged = c.flight if crash_row else self._crash_logged
 
     def _repeat_frame(self) -> None:
         """The frame being waited at, again (lockstep): HEARTBEAT to every link, SYSTEM_TIME (the frame marker)

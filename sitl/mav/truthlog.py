@@ -36,8 +36,10 @@ TRUTH_COLUMNS = (
     "tgt_z",
     "armed",
     "mode",
+    "crashed",
 )
-"""Truth log columns: world frame (x north, y west, z up), SI; t_s is the physics time since takeoff."""
+"""Truth log columns: world frame (x north, y west, z up), SI; t_s is the physics time since takeoff; crashed is 1
+on the flight's last line when the crash check disarmed it."""
 TRUTH_VECT_NAME = b"PLDTRU"
 TRUTH_TENSION_NAME = b"PLDTEN"
 
@@ -63,7 +65,7 @@ class TruthLog:
             self._fd = -1
 
 
-def truth_row(flight: int, st: VehicleState, tr: Truth, armed: bool, mode: int) -> list[Any]:
+def truth_row(flight: int, st: VehicleState, tr: Truth, armed: bool, mode: int, crashed: bool = False) -> list[Any]:
     """One CSV row in ``TRUTH_COLUMNS`` order."""
     return [
         flight,
@@ -78,6 +80,7 @@ def truth_row(flight: int, st: VehicleState, tr: Truth, armed: bool, mode: int) 
         *st.target_pos_m,
         int(armed),
         mode,
+        int(crashed),
     ]
 
 
@@ -92,10 +95,12 @@ class TruthOutputs:
     def active(self) -> bool:
         return self.log is not None or self.link is not None
 
-    def record(self, now_us: int, flight: int, st: VehicleState, tr: Truth, armed: bool, mode: int) -> None:
+    def record(
+        self, now_us: int, flight: int, st: VehicleState, tr: Truth, armed: bool, mode: int, crashed: bool = False
+    ) -> None:
         """The truth of the telemetry frame at boot time ``now_us``."""
         if self.log is not None:
-            self.log.record(truth_row(flight, st, tr, armed, mode))
+            self.log.record(truth_row(flight, st, tr, armed, mode, crashed))
         link = self.link
         if link is not None:
             link.queue(mavlink.MAVLink_debug_vect_message(TRUTH_VECT_NAME, now_us, tr.zp_m, tr.vzp_m_s, tr.azp_m_s2))
