@@ -16,7 +16,7 @@ import numpy as np
 from flightcore.missionfile import load_mission
 from flightcore.trajectory import Trajectory
 from flightcore.units import MS_PER_S
-from mission.metrics import compute_metrics, first_stage_end_s
+from mission.metrics import compute_metrics, crashed_from_states, first_stage_end_s
 from sitl.params import Scenario
 
 TRUTH_LOG = "truth.csv"
@@ -158,6 +158,8 @@ def score_run(run_dir: Path, sc: Scenario, mission: str, law: str, seed: int, ke
         "mission_t0_ms": fl["mission_t0_ms"],
         "companion_warnings": len(warnings),
         "companion_warning_texts": warnings[:MAX_WARNINGS_KEPT],
+        "crashed": bool(truth["crashed"].any()) if "crashed" in truth
+        else crashed_from_states(truth["z"], truth["vz"], truth["phi"], truth["theta"]),
     }
     if keep_log:
         rec["log"] = plot_log(truth, win, t, ref_arr, stage, clog, c_t, ok, idx, sc)

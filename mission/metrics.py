@@ -12,6 +12,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from sitl.mav.crash import IMPACT_SPEED_M_S, INVERTED_TILT_RAD
+from sitl.mav.landing import LAND_DETECT_Z_M
+
 METRIC_KEYS = (
     "iae_lit_m_s",
     "iae_dyn_m_s",
@@ -103,3 +106,17 @@ def metrics_from_log(log) -> Metrics:  # log: sitl.sim.SimLog
         zp_hat_m=log.arrays.get("diag_zp_hat_m"),
         zp_at_hat_m=log.arrays.get("frame_zp"),
     )
+
+
+def crashed_from_states(z_m: np.ndarray, vz_m_s: np.ndarray, phi_rad: np.ndarray, theta_rad: np.ndarray) -> bool:
+    """Whether a logged flight crashed by the SITL crash check's impact criteria (upside down, or at the ground
+    descending too fast); for logs without the SITL's own ``crashed`` flag (in-process runs)."""
+    upside_down = np.cos(phi_rad) * np.cos(theta_rad) < math.cos(INVERTED_TILT_RAD)
+    hit = (z_m <= LAND_DETECT_Z_M) & (vz_m_s < -IMPACT_SPEED_M_S)
+    return bool(np.any(upside_down | hit))
+
+
+def crashed_from_log(log) -> bool:  # log: sitl.sim.SimLog
+    """``crashed_from_states`` of an in-process ``SimLog`` (state columns z, vz, phi, theta)."""
+    st = log["state"]
+    return crashed_from_states(st[:, 2], st[:, 9], st[:, 3], st[:, 4])

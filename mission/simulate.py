@@ -19,7 +19,7 @@ import numpy as np
 from companion.model import load_config
 from companion.pipeline import CompanionPipeline
 from flightcore.missionfile import load_mission
-from mission.metrics import metrics_from_log
+from mission.metrics import crashed_from_log, metrics_from_log
 from sitl.params import load_scenario
 from sitl.sim import run
 
@@ -74,6 +74,7 @@ def run_one(spec: RunSpec, link: Callable[[CompanionPipeline], Any] | None = Non
         "estimator": comp.estimator_kind,
         "companion_config": cfg_name,
         "slack_events": int(log.meta["slack_events"]),
+        "crashed": crashed_from_log(log),
     }
     rec.update(estimate_error_split(log))
     if spec.model_mass_scale != 1.0 or spec.model_stiffness_scale != 1.0:

@@ -58,7 +58,7 @@ def test_fly_json_has_the_simulate_shape(flown: dict[str, Any]) -> None:
     assert doc["transport"] == "mavlink-lockstep" and doc["scenario"] == SCENARIO and doc["sensors"] == "ideal"
     for r in doc["runs"]:
         assert {"attenuation", "seed", "sim_s", "wall_s", "estimator", "companion_config", *METRIC_KEYS} <= set(r)
-        assert r["seed"] == SEED and r["bad_datagrams"] == 0 and r["diverged"] is None
+        assert r["seed"] == SEED and r["bad_datagrams"] == 0 and r["diverged"] is None and r["crashed"] is False
     assert set(doc["summary"]) == set(LAWS) and "reduction" in doc["summary"]["improved"]
     assert "IAE_dyn" in flown["stdout"] and "mavlink-lockstep" in flown["stdout"]
     assert len(list((flown["out"] / "plots").glob("*.png"))) >= 5
@@ -81,6 +81,7 @@ def test_lockstep_fly_agrees_with_simulate(flown: dict[str, Any], simulated: dic
             a, b = runs[law][k], simulated[law][k]
             if abs(a - b) > AGREEMENT * abs(b):
                 bad[law].append(f"{law} {k}: fly {a:.5g} vs simulate {b:.5g} ({100 * (a / b - 1):+.2f} %)")
+    assert not any(simulated[law]["crashed"] for law in LAWS)
     assert not bad["off"], "; ".join(bad["off"])
     assert not bad["improved"], "; ".join(bad["improved"])
 

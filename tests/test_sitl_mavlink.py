@@ -28,7 +28,7 @@ from labtools.client import (
 
 M = mavlink
 ACCEPTED = M.MAV_RESULT_ACCEPTED
-TRUTH_FIELDS = 20
+TRUTH_FIELDS = 21
 ZERO = (0.0, 0.0, 0.0)
 
 
@@ -434,6 +434,12 @@ def test_lockstep_runs_are_identical(start_sitl, tmp_path: Path) -> None:
     assert logs[0] == logs[1] and logs[0].count(b"\n") > 500
 
 
+def _guided_command(c):
+    """The target GUIDED holds: the client's latest accepted one (the envelope may still be moving the tracked
+    target towards it), else (after a stop) the autopilot's."""
+    return c.limiter.cmd if c.limiter.cmd is not None else c.vehicle.autopilot.held.target
+
+
 def test_guided_frames_and_masks_as_arducopter() -> None:
     """In-process: the SET_POSITION_TARGET_LOCAL_NED frames and type masks become the right world targets."""
     from sitl.mav.copter import Copter
@@ -451,7 +457,7 @@ def test_guided_frames_and_masks_as_arducopter() -> None:
     s = c.vehicle.plant.state
     here, yaw_world = (s[0], s[1], s[2]), s[5]
     yaw_ned = -yaw_world
-    held = lambda: c.vehicle.autopilot.held.target  # noqa: E731
+    held = lambda: _guided_command(c)  # noqa: E731
 
     def send(frame: int, mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), yaw=0.0) -> int:
         return c.guided_target(GuidedTarget(frame, mask, pos, vel, acc, yaw, 0.0))
@@ -571,7 +577,7 @@ def test_setpoint_validation_keeps_the_last_valid_target() -> None:
     from sitl.mav.params import FlightConfig
 
     c, texts, run = _copter_in_air()
-    held = lambda: c.vehicle.autopilot.held.target  # noqa: E731
+    held = lambda: _guided_command(c)  # noqa: E731
 
     def send(mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)) -> int:
         return c.guided_target(GuidedTarget(M.MAV_FRAME_LOCAL_NED, mask, pos, vel, acc, 0.0, 0.0))
@@ -603,7 +609,7 @@ def test_setpoint_validation_keeps_the_last_valid_target() -> None:
     assert texts[-1] == "Guided: bad SET_POSITION_TARGET mask/frame (10)"  # a second later: reported again
     run(1.0)
     assert c.shaping is None and held().vel_m_s == (0.0, 0.0, 0.0)
-    # the box and the jump limit are parameters (PLD_FENCE_ENABLE 0: no box; PLD_TGT_JUMP 0: no limit)
+    # the box and the jump limit are parameters (FENCE_ENABLE 0: no fence; PLD_TGT_JUMP 0: no limit)
     cfg = FlightConfig()
     assert fence_violation(cfg, (0.0, 0.0, 100.0)) is None
     assert fence_violation(cfg, (0.0, 0.0, 100.5)) == "altitude 100.5 m outside [-10, 100]"
@@ -666,9 +672,9 @@ def test_fence_parameters_and_refusals_over_mavlink(start_sitl) -> None:
         c.position_target(0, MASK_POS, (25.0, 2.0, -5.0))  # beyond PLD_FENCE_NMAX 20 m
         text = c.recv_match("STATUSTEXT", lambda m: "bad SET_POSITION_TARGET" in m.text, 3)
         assert text is not None and text.text == "Guided: bad SET_POSITION_TARGET fence (1)"
-        c.poll(0.3)
-        tgt = c.recv_match("POSITION_TARGET_LOCAL_NED", timeout_s=2)
-        assert (tgt.x, tgt.y, tgt.z) == pytest.approx((10.0, 2.0, -5.0))
+        # the envelope moves the tracked target there (a 10 m jump) and holds it; the refused one changed nothing
+        tgt = c.recv_match("POSITION_TARGET_LOCAL_NED", lambda m: abs(m.x - 10.0) + abs(m.y - 2.0) < 0.02, 10)
+        assert tgt is not None and tgt.z == pytest.approx(-5.0)
     sitl.send_signal(signal.SIGTERM)
     out, _ = sitl.communicate(timeout=10)
     assert "rejected targets 1 (fence 1); failsafe LAND 0" in out, out
