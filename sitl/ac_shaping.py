@@ -5,7 +5,8 @@
 - ``shape_vel_accel`` / ``shape_pos_vel_accel`` (one axis) and their ``_xy`` forms (two axes, on the vector's
   length): move a desired (pos, vel, accel) state towards an input state with the velocity, acceleration and jerk
   limits, as AC_PosControl does with a GUIDED target before its controllers see it. The input's own velocity and
-  acceleration pass as feed-forward; only the correction is limited (``limit_total`` false), except the jerk.
+  acceleration pass as feed-forward; with ``limit_total`` false only the correction is limited, with it true (what
+  AC_PosControl's ``input_pos_vel_accel_xy/_z`` default to, and so GUIDED) the total velocity and acceleration too.
 - ``Pid``: AC_PID's structure (filtered target, error and derivative; integrator clamp and freeze when the output
   is limited).
 
@@ -105,10 +106,11 @@ def sqrt_controller_accel(error: float, rate_cmd: float, rate_state: float, p: f
 
 def shape_pos_vel_accel(
     pos_in: float, vel_in: float, accel_in: float, pos: float, vel: float, accel: float, vel_min: float,
-    vel_max: float, accel_min: float, accel_max: float, jerk_max: float, dt_s: float,
+    vel_max: float, accel_min: float, accel_max: float, jerk_max: float, dt_s: float, limit_total: bool = False,
 ) -> float:
     """New desired acceleration that brings (pos, vel) to the input's, the correction speed within [vel_min,
-    vel_max], the correction acceleration within [accel_min, accel_max] and the jerk below ``jerk_max``.
+    vel_max], the correction acceleration within [accel_min, accel_max] and the jerk below ``jerk_max``;
+    ``limit_total``: the speed and acceleration limits hold for the sum of the input's and the correction's.
 
     The velocity correction comes from a sqrt controller on the position error (gain jerk / accel, so the
     velocity loop below it is as fast as the jerk allows), biased by its own rate of change: the desired state
@@ -119,7 +121,12 @@ def shape_pos_vel_accel(
     v_corr = sqrt_controller(err, k_v, a_lim, dt_s)
     v_corr += sqrt_controller_accel(err, v_corr, vel - vel_in, k_v, a_lim) / k_v
     v_corr = max(vel_min, min(vel_max, v_corr))
-    a = max(accel_min, min(accel_max, (vel_in + v_corr - vel) * k_v)) + accel_in
+    v_t = vel_in + v_corr
+    if limit_total:
+        v_t = max(vel_min, min(vel_max, v_t))
+    a = max(accel_min, min(accel_max, (v_t - vel) * k_v)) + accel_in
+    if limit_total:
+        a = max(accel_min, min(accel_max, a))
     return shape_accel(a, accel, jerk_max, dt_s)
 
 
@@ -141,10 +148,11 @@ def limit_accel_xy(vel: Vec2, accel: Vec2, accel_max: float) -> tuple[Vec2, bool
 
 def shape_pos_vel_accel_xy(
     pos_in: Vec2, vel_in: Vec2, accel_in: Vec2, pos: Vec2, vel: Vec2, accel: Vec2, vel_max: float,
-    accel_max: float, jerk_max: float, dt_s: float,
+    accel_max: float, jerk_max: float, dt_s: float, limit_total: bool = False,
 ) -> Vec2:
     """Two-axis ``shape_pos_vel_accel`` on the vector lengths: the correction velocity along the position error
-    (at most ``vel_max``), one acceleration budget (cross-track first) and one jerk budget for both axes."""
+    (at most ``vel_max``), one acceleration budget (cross-track first) and one jerk budget for both axes;
+    ``limit_total``: the total velocity within ``vel_max`` and the total acceleration within ``accel_max``."""
     ex, ey = pos_in[0] - pos[0], pos_in[1] - pos[1]
     n = math.hypot(ex, ey)
     k_v = jerk_max / accel_max
@@ -156,9 +164,14 @@ def shape_pos_vel_accel_xy(
         if vel_max > 0.0:
             v_len = max(-vel_max, min(vel_max, v_len))
         vc = (ex * v_len / n, ey * v_len / n)
-    a = ((vel_in[0] + vc[0] - vel[0]) * k_v, (vel_in[1] + vc[1] - vel[1]) * k_v)
+    v_t = (vel_in[0] + vc[0], vel_in[1] + vc[1])
+    if limit_total and vel_max > 0.0:
+        v_t = _limit_length(v_t, vel_max)
+    a = ((v_t[0] - vel[0]) * k_v, (v_t[1] - vel[1]) * k_v)
     a, _ = limit_accel_xy(vel, a, accel_max)
     want = (a[0] + accel_in[0], a[1] + accel_in[1])
+    if limit_total:
+        want = _limit_length(want, accel_max)
     d = _limit_length((want[0] - accel[0], want[1] - accel[1]), jerk_max * dt_s)
     return (accel[0] + d[0], accel[1] + d[1])
 

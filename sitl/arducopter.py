@@ -138,23 +138,27 @@ class ArduCopterAutopilot:
 
     # ----------------------------------------------------------------- the loops
     def _shape_target(self, t_s: float) -> None:
-        """Move the desired (pos, vel, acc) one tick towards the held target, within WPNAV/PSC limits."""
+        """Move the desired (pos, vel, acc) one tick towards the held target, within WPNAV/PSC limits.
+
+        As AC_PosControl's ``input_pos_vel_accel_xy/_z``: the desired state first moves on with last tick's
+        acceleration, then the new acceleration is shaped from there, with the limits on the total (GUIDED's
+        ``limit_output`` true): the target's acceleration feed-forward is within WPNAV_ACCEL(_Z) too."""
         p, dt = self.p, self.dt_s
         pos, vel, acc = self.held.at(t_s)
         pd, vd, ad = self.pos_d, self.vel_d, self.acc_d
+        for i in range(3):
+            pd[i] += vd[i] * dt + 0.5 * ad[i] * dt * dt
+            vd[i] += ad[i] * dt
         axy = shape_pos_vel_accel_xy(
             (pos[0], pos[1]), (vel[0], vel[1]), (acc[0], acc[1]), (pd[0], pd[1]), (vd[0], vd[1]), (ad[0], ad[1]),
-            p.speed_xy_m_s, p.accel_xy_m_s2, p.PSC_JERK_XY, dt,
+            p.speed_xy_m_s, p.accel_xy_m_s2, p.PSC_JERK_XY, dt, limit_total=True,
         )
         a_z = p.accel_z_m_s2
         az = shape_pos_vel_accel(
             pos[2], vel[2], acc[2], pd[2], vd[2], ad[2], -p.speed_down_m_s, p.speed_up_m_s,
-            -min(a_z, ACCEL_Z_MIN_LIMIT_M_S2), a_z, p.PSC_JERK_Z, dt,
+            -min(a_z, ACCEL_Z_MIN_LIMIT_M_S2), a_z, p.PSC_JERK_Z, dt, limit_total=True,
         )
-        for i, a in enumerate((axy[0], axy[1], az)):
-            pd[i] += vd[i] * dt + 0.5 * a * dt * dt
-            vd[i] += a * dt
-            ad[i] = a
+        ad[0], ad[1], ad[2] = axy[0], axy[1], az
 
     def _horizontal(self, s: State) -> tuple[float, float]:
         """Lean angles (roll, pitch) from the position and velocity loops and the desired acceleration."""

@@ -136,6 +136,26 @@ def test_acceleration_only_targets_accelerate_then_a_stop_holds() -> None:
     assert math.dist(after[-1].pos_m, st0.pos_m) < SETTLE_M
 
 
+def test_a_target_acceleration_is_limited_in_total_as_guided_does() -> None:
+    """GUIDED's input_pos_vel_accel_xy/_z limit the total (limit_output true): a target acceleration above
+    WPNAV_ACCEL / WPNAV_ACCEL_Z reaches the loops clipped to it, not passed through as feed-forward."""
+    veh = _vehicle()
+    yaw = veh.state().yaw_rad
+    shaped: list[tuple[float, ...]] = []
+
+    def push(st) -> None:
+        veh.set_target(Target(st.pos_m, st.vel_m_s, (4.0, 0.0, 3.0), yaw_rad=yaw))
+        shaped.append(tuple(veh.autopilot.acc_d))
+
+    states = _fly(veh, 2.0, push)
+    p = veh.autopilot.p
+    assert max(math.hypot(a[0], a[1]) for a in shaped) <= p.accel_xy_m_s2 + 1e-9
+    assert max(a[2] for a in shaped) <= p.accel_z_m_s2 + 1e-9
+    assert max(a[2] for a in shaped) == pytest.approx(p.accel_z_m_s2)  # the limit is reached, not undershot
+    # 2 s at 1 m/s/s (after the jerk-limited start) climbs at under 2 m/s; unlimited, 3 m/s/s would give 5
+    assert states[-1].vel_m_s[2] < 2.0 * p.accel_z_m_s2
+
+
 def test_a_moving_position_velocity_target_is_caught_up_at_limited_speed() -> None:
     veh = _vehicle(WPNAV_SPEED=150.0)
     yaw = veh.state().yaw_rad
