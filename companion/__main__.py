@@ -29,6 +29,7 @@ from companion.pipeline import ESTIMATORS, LAWS  # noqa: E402
 from companion.plan import DEFAULT_ENDPOINT, DEFAULT_HANDOVER_M, DaemonOptions, build_plan, config_for_scenario  # noqa: E402
 from flightcore.config import ScenarioError  # noqa: E402
 from flightcore.missionfile import MissionError  # noqa: E402
+from flightcore.rotlog import DEFAULT_KEEP, DEFAULT_MAX_MB, LogCap  # noqa: E402
 from flightcore.wire.endpoint import Endpoint, EndpointError  # noqa: E402
 from flightcore.wire.signing import SigningKeyError, load_key  # noqa: E402
 
@@ -46,6 +47,13 @@ def _non_negative(text: str) -> float:
     v = float(text)
     if not math.isfinite(v) or v < 0.0:
         raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
+    return v
+
+
+def _at_least_one(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
     return v
 
 
@@ -71,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--model-mass-scale", type=_positive, default=1.0, help="companion's payload mass x this")
     ap.add_argument("--model-stiffness-scale", type=_positive, default=1.0, help="companion's stiffness x this")
     ap.add_argument("--log", default=None, metavar="PATH", help="JSONL log of frames, estimates, targets, events")
+    ap.add_argument("--log-max-mb", type=_positive, default=DEFAULT_MAX_MB,
+                    help=f"log size at which it rotates to PATH.1, PATH.2 ... (default {DEFAULT_MAX_MB:g} MB)")
+    ap.add_argument("--log-keep", type=_at_least_one, default=DEFAULT_KEEP,
+                    help=f"log files kept in all, the current one included; the oldest goes (default {DEFAULT_KEEP})")
     ap.add_argument("--quiet", action="store_true", help="no status line or info messages")
     ap.add_argument("--exit-on-link-loss", action="store_true", help="exit 3 when the autopilot goes silent/reboots")
     ap.add_argument(
@@ -137,6 +149,7 @@ def options_from_args(a: argparse.Namespace) -> DaemonOptions:
         model_mass_scale=a.model_mass_scale,
         model_stiffness_scale=a.model_stiffness_scale,
         log_path=a.log,
+        log_cap=LogCap(a.log_max_mb, a.log_keep),
         quiet=a.quiet,
         exit_on_link_loss=a.exit_on_link_loss,
         takeoff_handover_m=a.takeoff_handover_m,
@@ -162,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: cannot open {opts.endpoint}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        log = JsonlLog(opts.log_path)
+        log = JsonlLog(opts.log_path, opts.log_cap)
     except OSError as exc:
         link.close()
         print(f"{PROG}: cannot write the log {opts.log_path}: {exc.strerror or exc}", file=sys.stderr)

@@ -7,22 +7,31 @@ the ``event`` and ``frame`` records are rounded to ``LOG_DIGITS`` here, not by t
 A log that ends without an ``end`` record belongs to a companion that was killed: ``JsonlLog`` continues it
 (after cutting any partial last line) and ``previous`` describes it. So does a log whose last run wrote a
 ``grounded`` record (it refused to fly again after an interrupted flight): the fact outlives that run, until a
-run started with ``--resume`` flies. Any other existing log is replaced.
+run started with ``--resume`` flies. Any other existing log is replaced (with its rotated files).
+
+The log is size-capped (``flightcore.rotlog``, ``--log-max-mb`` / ``--log-keep``): a full ``NAME`` becomes
+``NAME.1`` and the new ``NAME`` begins with a ``rotated`` record and copies of the run's latest ``start``,
+``flight``, ``grounded`` and ``frame`` records, so that the current file alone tells a restarted companion what
+``PreviousRun`` needs, and ``log_lines`` gives readers the whole log, oldest first, without those copies.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+from flightcore.rotlog import LogCap, RotatingLog, log_files, recover
+
 LOG_DIGITS = 6
 FRAME_PREFIX = b'{"type": "frame"'
 """How every frame line starts (``type`` is the first key): the scan skips decoding them."""
+ROTATED_PREFIX = b'{"type": "rotated"'
+COPIED_TYPES = ("start", "flight", "grounded", "frame")
+"""The run's records a rotated file begins with (the latest of each, in this order): what ``scan_log`` reads."""
 
 
 def rounded(v: float) -> float:
@@ -125,6 +134,17 @@ class GroundedRecord(LogRecord):
     TYPE: ClassVar[str] = "grounded"
     ms: int | None
     reason: str
+
+
+@dataclass(frozen=True)
+class RotatedRecord(LogRecord):
+    """The first line of a file started by a rotation: the ``copied`` records after it repeat the run's latest
+    ``COPIED_TYPES`` records (the older file holds the originals), under the cap ``max_mb`` x ``keep``."""
+
+    TYPE: ClassVar[str] = "rotated"
+    copied: int
+    max_mb: float
+    keep: int
 
 
 @dataclass(frozen=True)
@@ -256,35 +276,64 @@ def scan_log(data: bytes) -> tuple[int, PreviousRun | None]:
 
 class JsonlLog:
     """The companion log: one JSON object per line, each written with a single ``write`` of the whole line
-    (unbuffered: a kill at any moment leaves whole lines only)."""
+    (unbuffered: a kill at any moment leaves whole lines only), rotated under ``cap``."""
 
-    def __init__(self, path: str | None) -> None:
-        self._fd = -1
+    def __init__(self, path: str | None, cap: LogCap | None = None) -> None:
+        self._file: RotatingLog | None = None
         self.previous: PreviousRun | None = None
+        self.cap = cap or LogCap()
+        self._run: dict[str, bytes] = {}
+        """The latest line of each ``COPIED_TYPES`` record since the latest start (what a rotation copies)."""
         if not path:
             return
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
+        recover(p)
         whole, prev = scan_log(p.read_bytes()) if p.is_file() else (0, None)
-        if prev is None:
-            self._fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-            return
         self.previous = prev
-        self._fd = os.open(p, os.O_WRONLY | os.O_APPEND)
-        os.ftruncate(self._fd, whole)
+        self._file = RotatingLog(p, self.cap, self._header, None if prev is None else whole)
+
+    @property
+    def rotations(self) -> int:
+        return 0 if self._file is None else self._file.rotations
+
+    def _header(self) -> bytes:
+        """A rotated file's first lines: the ``rotated`` record, then the run's records ``scan_log`` needs."""
+        copies = [self._run[k] for k in COPIED_TYPES if k in self._run]
+        mark = RotatedRecord(len(copies), self.cap.max_mb, self.cap.keep)
+        return (json.dumps(mark.as_dict()) + "\n").encode() + b"".join(copies)
 
     def write(self, rec: LogRecord | Mapping[str, Any]) -> None:
         """Append one record (a typed record, or a plain mapping with a ``type`` key first)."""
-        if self._fd < 0:
+        if self._file is None:
             return
         obj = rec.as_dict() if isinstance(rec, LogRecord) else rec
         line = (json.dumps(obj) + "\n").encode()
-        n = os.write(self._fd, line)
-        while n < len(line):  # a regular file short-writes only when the disk is full: keep the line whole
-            line = line[n:]
-            n = os.write(self._fd, line)
+        self._file.write(line)
+        kind = obj.get("type")
+        if kind == "start":
+            self._run = {}
+        if kind in COPIED_TYPES:
+            self._run[kind] = line
 
     def close(self) -> None:
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
+        if self._file is not None:
+            self._file.close()  # later writes are dropped
+
+
+def log_lines(path: str | Path) -> Iterator[bytes]:
+    """Every whole line of the log at ``path`` and its rotated files, oldest first, without the records a
+    rotation copied (kept in the oldest file there is: their originals are gone with the files before it)."""
+    for i, f in enumerate(log_files(path)):
+        skip = 0
+        with open(f, "rb") as fh:
+            for n, line in enumerate(fh):
+                if not line.endswith(b"\n"):
+                    break  # a line cut by a kill (only ever the last of the current file)
+                if n == 0 and i > 0 and line.startswith(ROTATED_PREFIX):
+                    copied = json.loads(line).get("copied")
+                    skip = 1 + (copied if isinstance(copied, int) else 0)
+                if skip > 0:
+                    skip -= 1
+                    continue
+                yield line

@@ -18,6 +18,7 @@ from companion.model import CompanionConfig, load_config
 from companion.pipeline import make_law
 from flightcore.missionfile import load_mission
 from flightcore.missionitems import Mission
+from flightcore.rotlog import LogCap
 from flightcore.trajectory import MinJerkLine, Trajectory
 from flightcore.wire.protocol import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID
 
@@ -43,6 +44,8 @@ class DaemonOptions:
     model_mass_scale: float = 1.0
     model_stiffness_scale: float = 1.0
     log_path: str | None = None
+    log_cap: LogCap = field(default_factory=LogCap)
+    """The log's size cap: ``max_mb`` per file, ``keep`` files in all (``flightcore.rotlog``)."""
     quiet: bool = False
     exit_on_link_loss: bool = False
     takeoff_handover_m: float = DEFAULT_HANDOVER_M

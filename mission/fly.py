@@ -288,12 +288,16 @@ class LogTail:
     def __init__(self, path: Path) -> None:
         self.path = path
         self._pos = 0
+        self._ino = -1
         self._last: dict[str, Any] | None = None
         self._partial = ""
 
     def last_frame(self) -> dict[str, Any] | None:
         try:
             with open(self.path, encoding="utf-8") as f:
+                ino = os.fstat(f.fileno()).st_ino
+                if ino != self._ino:  # a new file (the log rotated): read it from its start
+                    self._ino, self._pos, self._partial = ino, 0, ""
                 f.seek(self._pos)
                 chunk = f.read()
                 self._pos = f.tell()

@@ -2,6 +2,7 @@
 
 The truth log is scored with ``mission.metrics.compute_metrics`` exactly as ``simulate`` scores its in-process
 log; the companion log gives mission time zero and the estimates. No process or socket here (``mission.fly``).
+Both logs may be rotated (``flightcore.rotlog``): their files are read oldest first, as one log.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from companion.flightlog import log_lines
 from flightcore.missionfile import load_mission
+from flightcore.rotlog import log_files
 from flightcore.trajectory import Trajectory
 from flightcore.units import MS_PER_S
 from mission.metrics import compute_metrics, first_stage_end_s
@@ -34,11 +37,29 @@ class FlyError(RuntimeError):
     """A flight that did not complete (the message names the run folder)."""
 
 
+def truth_rows(files: list[Path]) -> tuple[list[str], list[str]]:
+    """The column names and the data lines of a truth log's files (oldest first; each starts with the columns)."""
+    header: list[str] | None = None
+    rows: list[str] = []
+    for f in files:
+        with open(f, encoding="utf-8") as fh:
+            cols = fh.readline().strip().split(",")
+            if header is not None and cols != header:
+                raise FlyError(f"{f}: truth log columns differ from those of {files[0]}")
+            header = cols
+            rows.extend(line for line in fh if line.endswith("\n"))
+    if header is None:
+        raise FlyError(f"{files}: no truth log")
+    return header, rows
+
+
 def read_truth(path: Path) -> dict[str, np.ndarray]:
-    """The SITL truth CSV as columns (first flight only)."""
-    with open(path, encoding="utf-8") as f:
-        header = f.readline().strip().split(",")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    """The SITL truth CSV (and its rotated files) as columns (first flight only)."""
+    files = log_files(path)
+    if not files:
+        raise FlyError(f"{path}: no truth log")
+    header, rows = truth_rows(files)
+    data = np.loadtxt(rows, delimiter=",", ndmin=2) if rows else np.empty((0, len(header)))
     if data.shape[0] == 0:
         raise FlyError(f"{path}: no flight in the truth log")
     cols = {name: data[:, i] for i, name in enumerate(header)}
@@ -47,29 +68,28 @@ def read_truth(path: Path) -> dict[str, np.ndarray]:
 
 
 def read_companion_log(path: Path) -> dict[str, Any]:
-    """start / flight / end records, and the frames as arrays (ms, zp_hat, d_est, corr)."""
+    """start / flight / end records, and the frames as arrays (ms, zp_hat, d_est, corr); rotated files too."""
     out: dict[str, Any] = {"events": []}
     ms: list[int] = []
     cols: dict[str, list[float]] = {"zp_hat": [], "d_est": [], "corr": [], "nis": []}
     stages: list[str] = []
     sent: list[str] = []
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            if not line.endswith("\n"):
-                break  # a line cut by a kill
-            rec = json.loads(line)
-            kind = rec["type"]
-            if kind == "frame":
-                ms.append(rec["ms"])
-                for k in cols:
-                    v = rec[k]
-                    cols[k].append(math.nan if v is None else float(v))
-                stages.append(rec["stage"])
-                sent.append(rec["sent"])
-            elif kind in ("start", "flight", "end"):
-                out[kind] = rec
-            elif kind == "event":
-                out["events"].append(rec)
+    if not log_files(path):
+        raise FlyError(f"{path}: no companion log")
+    for line in log_lines(path):  # whole lines only (a line cut by a kill is left out)
+        rec = json.loads(line)
+        kind = rec["type"]
+        if kind == "frame":
+            ms.append(rec["ms"])
+            for k in cols:
+                v = rec[k]
+                cols[k].append(math.nan if v is None else float(v))
+            stages.append(rec["stage"])
+            sent.append(rec["sent"])
+        elif kind in ("start", "flight", "end"):
+            out[kind] = rec
+        elif kind == "event":
+            out["events"].append(rec)
     out["ms"] = np.asarray(ms, dtype=np.int64)
     out.update({k: np.asarray(v, dtype=float) for k, v in cols.items()})
     out["stage"] = stages

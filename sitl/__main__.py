@@ -16,6 +16,7 @@ import signal  # noqa: E402
 import sys  # noqa: E402
 from types import FrameType  # noqa: E402
 
+from flightcore.rotlog import DEFAULT_KEEP, DEFAULT_MAX_MB, LogCap  # noqa: E402
 from flightcore.wire.endpoint import Endpoint, EndpointError  # noqa: E402
 from flightcore.wire.signing import SigningKeyError, load_key  # noqa: E402
 from sitl.mav.links import PortInUseError  # noqa: E402
@@ -41,6 +42,13 @@ def _positive(text: str) -> float:
     v = float(text)
     if not math.isfinite(v) or v <= 0.0:
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def _at_least_one(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
     return v
 
 
@@ -81,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="accept peers on this address (repeatable)",
     )
     ap.add_argument("--truth-log", metavar="PATH", help="CSV of the true state, one line per frame in flight")
+    ap.add_argument("--log-max-mb", type=_positive, default=DEFAULT_MAX_MB,
+                    help=f"truth log size at which it rotates to PATH.1, PATH.2 ... (default {DEFAULT_MAX_MB:g} MB)")
+    ap.add_argument("--log-keep", type=_at_least_one, default=DEFAULT_KEEP,
+                    help=f"truth log files kept in all, the current one included (default {DEFAULT_KEEP})")
     ap.add_argument("--truth-stream", action="store_true", help="also send the truth (DEBUG_VECT PLDTRU)")
     ap.add_argument(
         "--truth-out",
@@ -124,6 +136,7 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         outs=outs,
         listens=tuple(args.listen),
         truth_log=args.truth_log,
+        log_cap=LogCap(args.log_max_mb, args.log_keep),
         truth_out=truth_out,
         tlog=args.tlog,
         duration_s=args.duration_s,

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from flightcore.rotlog import LogCap
 from flightcore.wire import SYSTEM_ID, mavlink
 from flightcore.wire.endpoint import Endpoint
 from flightcore.wire.protocol import STATUSTEXT_LEN
@@ -56,6 +57,8 @@ class ServerOptions:
     outs: tuple[Endpoint, ...] = ()
     listens: tuple[Endpoint, ...] = ()
     truth_log: str | None = None
+    log_cap: LogCap = field(default_factory=LogCap)
+    """The truth log's size cap (``flightcore.rotlog``)."""
     truth_out: Endpoint | None = None
     tlog: str | None = None
     duration_s: float | None = None
@@ -105,7 +108,7 @@ class SitlServer:
         for link in self.links.links:
             self._init_link(link)
         self.truth = TruthOutputs(
-            TruthLog(opts.truth_log) if opts.truth_log else None,
+            TruthLog(opts.truth_log, opts.log_cap) if opts.truth_log else None,
             out_link(opts.truth_out, None, self.security) if opts.truth_out else None,
         )
         self.pacer = Pacer(

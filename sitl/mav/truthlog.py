@@ -1,16 +1,18 @@
 """The truth outputs, for scoring only: a CSV log and an optional MAVLink stream to a separate endpoint.
 
 The CSV has one line per telemetry frame in flight, each written whole with a single ``write`` (a kill never
-leaves half a line); ``mission.fly.read_truth`` reads it, so its columns and number formatting are a contract.
+leaves half a line); ``mission.flyscore.read_truth`` reads it, so its columns and number formatting are a contract.
+It is size-capped (``flightcore.rotlog``, ``--log-max-mb`` / ``--log-keep``): each rotated file ``NAME.1``,
+``NAME.2`` ... begins with the column line too, and ``read_truth`` follows them oldest first.
 The stream sends DEBUG_VECT ``PLDTRU`` (zp, vzp, azp) and NAMED_VALUE_FLOAT ``PLDTEN`` (tension) to its own
 link only, never to the companion's.
 """
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
+from flightcore.rotlog import LogCap, RotatingLog
 from flightcore.wire import mavlink
 from sitl.mav.links import Link
 from sitl.state import Truth, VehicleState
@@ -42,25 +44,24 @@ TRUTH_VECT_NAME = b"PLDTRU"
 TRUTH_TENSION_NAME = b"PLDTEN"
 
 
+TRUTH_HEADER = (",".join(TRUTH_COLUMNS) + "\n").encode()
+
+
 class TruthLog:
-    """CSV, one whole line per telemetry frame in flight, each with a single write (never truncated)."""
+    """CSV, one whole line per telemetry frame in flight, each with a single write (never truncated), rotated
+    under ``cap`` (every file starts with the column line); an existing log and its rotated files are replaced."""
 
-    def __init__(self, path: str) -> None:
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    def __init__(self, path: str, cap: LogCap | None = None) -> None:
+        self._file = RotatingLog(path, cap or LogCap(), lambda: TRUTH_HEADER)
         self.rows = 0
-        self._write(",".join(TRUTH_COLUMNS))
-
-    def _write(self, line: str) -> None:
-        os.write(self._fd, (line + "\n").encode())
+        self._file.write(TRUTH_HEADER)
 
     def record(self, row: list[Any]) -> None:
-        self._write(",".join(map(repr, row)))
+        self._file.write((",".join(map(repr, row)) + "\n").encode())
         self.rows += 1
 
     def close(self) -> None:
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
+        self._file.close()
 
 
 def truth_row(flight: int, st: VehicleState, tr: Truth, armed: bool, mode: int) -> list[Any]:
