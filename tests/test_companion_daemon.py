@@ -386,9 +386,12 @@ def test_stale_telemetry_holds_position(procs: Procs, tmp_path: Path) -> None:
     truth = _truth(tmp_path)
     t0, t1 = holds[0]["t"] + 0.05, holds[-1]["t"]
     during = (truth["t_s"] > t0) & (truth["t_s"] < t1)
+    # one fixed target, the hold at the last position the companion saw (the proxy drops those above 2 m): the
+    # vehicle's target goes there through the envelope's follower (a 0.6 m jump down from the climb's target at
+    # bounded acceleration, docs/sitl.md "Flight envelope"), never away from it
     tgt_z = truth["tgt_z"][during]
-    assert tgt_z.size > 50 and np.ptp(tgt_z) < 1e-9  # one fixed target: the hold
-    assert 1.9 < tgt_z[0] <= 2.0  # the last position the companion saw (the proxy drops those above 2 m)
+    assert tgt_z.size > 50 and np.all(np.diff(tgt_z) <= 1e-9)
+    assert 1.9 < tgt_z[-1] <= 2.05
     assert recs[-1]["type"] == "end" and recs[-1]["exit_code"] == EXIT_OK
 
 

@@ -176,6 +176,17 @@ def _state(c: MavClient) -> tuple[int, bool, tuple[float, float, float]]:
     return hb.custom_mode, bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED), (tgt.x, tgt.y, tgt.z)
 
 
+def _state_once_on(c: MavClient, pos_ned: tuple[float, float, float], reads: int = 30):
+    """``_state`` once the held target has reached ``pos_ned``: a jump of more than the envelope's step is
+    followed at bounded speed (docs/sitl.md "Flight envelope"), not taken at once."""
+    s = _state(c)
+    for _ in range(reads):
+        if s[2] == pytest.approx(pos_ned, abs=1e-6):
+            break
+        s = _state(c)
+    return s
+
+
 def _summary_counts(out: str) -> dict[str, int]:
     m = re.search(r"signing: (\d+) signed, (\d+) unsigned allowed; rejected (\d+) \(([^)]*)\)", out)
     assert m is not None, out
@@ -214,7 +225,7 @@ def test_sitl_obeys_only_the_key(start_sitl, tmp_path: Path) -> None:
         assert in_air is not None
         good.position_target(0, MASK_POS, (3.0, 0.0, -ALT_M))  # to be replayed later
         good.position_target(0, MASK_POS, (1.0, 1.0, -ALT_M))
-        before = _state(good)
+        before = _state_once_on(good, (1.0, 1.0, -ALT_M))
         assert before == (M.COPTER_MODE_GUIDED, True, pytest.approx((1.0, 1.0, -ALT_M)))
 
         # rogues on the port the legitimate client uses (and on the --out link's own port)

@@ -52,11 +52,8 @@ ARMABLE_MODES = frozenset({STABILIZE, GUIDED})
 """ArduCopter's LAND and BRAKE do not allow arming."""
 REJECT_TEXT_PERIOD_US = US_PER_S
 """At most one STATUSTEXT per second about rejected SET_POSITION_TARGET_LOCAL_NED messages."""
-
-RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
-RESULT_FAILED = mavlink.MAV_RESULT_FAILED
-SEV_INFO = mavlink.MAV_SEVERITY_INFO
-SEV_WARNING = mavlink.MAV_SEVERITY_WARNING
+RESULT_ACCEPTED, RESULT_FAILED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
+SEV_INFO, SEV_WARNING = mavlink.MAV_SEVERITY_INFO, mavlink.MAV_SEVERITY_WARNING
 SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
 
 Notify = Callable[[int, str], None]
@@ -74,8 +71,7 @@ class Copter:
         self.tick_us = round(US_PER_S / self.vehicle.tick_rate_hz)
         self.frame_us = round(US_PER_S / sc.sensors.telemetry_rate_hz)
         self.mode = STABILIZE
-        self.armed = False
-        self.flying = False
+        self.armed = self.flying = False
         self.flight = 0
         self.now_us = 0
         self.offset_us = 0

@@ -13,18 +13,23 @@ from __future__ import annotations
 
 import math
 
-from flightcore.records import Target, Vec3
+from flightcore.records import ZERO3, Target, Vec3
 from sitl import envelope as E
 from sitl.mav.params import ParamState
 from sitl.state import VehicleState
 
 CM_PER_M = 100.0
+ACC_SMOOTH_S = 0.02
+"""Time constant of the follower's acceleration feed-forward (s)."""
 
 
 def envelope_of(params: ParamState) -> E.Envelope:
     """The envelope the parameters describe (FENCE_*, PLD_FENCE_* box, PLD_TGT_VMAX, WPNAV_ACCEL*, the tilt)."""
     c, sc = params.config, params.scenario
     ap_params = sc.autopilot  # the scenario's settings (the tilt limit), not the running autopilot
+    speed_m_s = c.target_speed_max_m_s
+    if ap_params.kind == "arducopter":  # its own WPNAV_SPEED also bounds the follower of a jump
+        speed_m_s = min(speed_m_s, ap_params.arducopter.WPNAV_SPEED / CM_PER_M)
     return E.Envelope(
         fence_type=c.fence_type & E.FENCE_TYPE_ALL if c.fence_enable else 0,
         radius_m=c.fence_radius_m,
@@ -35,7 +40,7 @@ def envelope_of(params: ParamState) -> E.Envelope:
         alt_min_m=c.fence_alt_min_m,
         alt_max_m=c.fence_alt_max_m,
         margin_m=c.fence_margin_m,
-        speed_max_m_s=c.target_speed_max_m_s,
+        speed_max_m_s=speed_m_s,
         accel_xy_m_s2=c.wpnav_accel_cm_s2 / CM_PER_M,
         accel_z_m_s2=c.wpnav_accel_z_cm_s2 / CM_PER_M,
         tilt_accel_m_s2=sc.plant.body.g_m_s2 * math.tan(ap_params.tilt_max_rad),
@@ -67,6 +72,7 @@ class GuidedLimiter:
         self.kind = 0
         self.cmd_t_s = 0.0
         self.track: E.Track | None = None
+        self._acc: Vec3 = ZERO3
 
     def envelope(self, params: ParamState) -> E.Envelope:
         if self._env_for is not params or self._env is None:
@@ -112,10 +118,17 @@ class GuidedLimiter:
 
     def _engage(self, st: VehicleState) -> None:
         self.track = E.Track(st.target_pos_m, st.target_vel_m_s, st.target_acc_m_s2)
+        self._acc = st.target_acc_m_s2
         self.engagements += 1
 
     def _emit(self, t_s: float) -> Target:
         cmd, track = self.cmd, self.track
         assert cmd is not None and track is not None
         yaw = cmd.yaw_rad + cmd.yaw_rate_rad_s * (t_s - self.cmd_t_s)
-        return Target(track.pos_m, track.vel_m_s, track.acc_m_s2, yaw, cmd.yaw_rate_rad_s)
+        # the feed-forward is the follower's acceleration smoothed over ACC_SMOOTH_S: it flips sign whenever its
+        # goal does (two commanders alternating at hundreds of hertz), and that chatter tipped the paper's
+        # autopilot over
+        a, b = self._acc, track.acc_m_s2
+        k = min(1.0, self.dt_s / ACC_SMOOTH_S)
+        self._acc = (a[0] + k * (b[0] - a[0]), a[1] + k * (b[1] - a[1]), a[2] + k * (b[2] - a[2]))
+        return Target(track.pos_m, track.vel_m_s, self._acc, yaw, cmd.yaw_rate_rad_s)
