@@ -387,10 +387,11 @@ def test_stale_telemetry_holds_position(procs: Procs, tmp_path: Path) -> None:
     t0, t1 = holds[0]["t"] + 0.05, holds[-1]["t"]
     during = (truth["t_s"] > t0) & (truth["t_s"] < t1)
     # one fixed target, the hold at the last position the companion saw (the proxy drops those above 2 m): the
-    # vehicle's target goes there through the envelope's follower (a 0.6 m jump down from the climb's target at
-    # bounded acceleration, docs/sitl.md "Flight envelope"), never away from it
+    # vehicle's target goes there through the envelope's follower (a jump down from the climbing target, taken at
+    # bounded acceleration, docs/sitl.md "Flight envelope"): it brakes the climb, then only descends towards it
     tgt_z = truth["tgt_z"][during]
-    assert tgt_z.size > 50 and np.all(np.diff(tgt_z) <= 1e-9)
+    top = int(np.argmax(tgt_z))
+    assert tgt_z.size > 50 and tgt_z[top] - tgt_z[0] < 0.5 and np.all(np.diff(tgt_z[top:]) <= 1e-9)
     assert 1.9 < tgt_z[-1] <= 2.05
     assert recs[-1]["type"] == "end" and recs[-1]["exit_code"] == EXIT_OK
 
