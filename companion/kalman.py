@@ -212,6 +212,24 @@ class PayloadKalman:
         self.late_samples = 0
         self.rejected_samples = 0
 
+    def set_model(self, model: NominalModel) -> None:
+        """Estimate on from now with this model (an identified payload), without a jump in what the filters
+        explain: the static "gust force" that the old model's mismatch left (the detector's washed-out part) is
+        moved into the spring, the payload's position following the spring's pull under the new stiffness.
+        Covariances are kept; the discretisations are recomputed."""
+        old, self.model = self.model, model
+        self.A, self.B, self.H_net = kalman_model(model, self.p)
+        self._cache.clear()
+        self._row_cache.clear()
+        f_static = self.f_slow.y if math.isfinite(self.f_slow.y) else 0.0
+        x = self.bank.x
+        rate = x[:, 1] - x[:, 3]
+        pull = old.stiffness_n_m * (x[:, 0] - x[:, 2] - old.rest_length_m) + old.damping_n_s_m * rate - f_static
+        x[:, 2] = x[:, 0] - model.rest_length_m - (pull - model.damping_n_s_m * rate) / model.stiffness_n_m
+        x[:, 4] -= f_static
+        if math.isfinite(self.f_slow.y):
+            self.f_slow.y -= f_static
+
     def _mats(self, dt: float) -> tuple[np.ndarray, ...]:
         """Phi, Gamma (shared) and the filters' stacked Qd for a sample interval (cached per microsecond)."""
         key = round(dt * DT_KEY_SCALE)

@@ -36,6 +36,8 @@ class Law(Protocol):
 
     def target(self, t_s: float, ref: RefSample, est: Estimate | None) -> Target: ...
 
+    def set_model(self, model: NominalModel) -> None: ...
+
 
 def _clip(v: float, lim: float) -> float:
     return -lim if v < -lim else lim if v > lim else v
@@ -78,6 +80,9 @@ class OffLaw:
     def __init__(self) -> None:
         self.last_correction_m = 0.0
 
+    def set_model(self, model: NominalModel) -> None:
+        """No model to update."""
+
     def target(self, t_s: float, ref: RefSample, est: Estimate | None) -> Target:
         return _with_vertical(ref, 0.0, 0.0, 0.0)
 
@@ -86,6 +91,10 @@ class PaperLaw:
     """The paper's DE: z_sp = z_d - gamma (z_p_hat - (z_d - l_b)); velocity and acceleration untouched."""
 
     name = "paper"
+
+    def set_model(self, model: NominalModel) -> None:
+        """Fly on from now with this model (an identified payload)."""
+        self.model = model
 
     def __init__(self, model: NominalModel, p: LawParams) -> None:
         self.model = model
@@ -124,6 +133,15 @@ class ImprovedLaw:
         self.gate = GustGate(p.gate_force_n, p.gate_release_s)
         """Noise gate (``gate_force_n`` 0: none): near 0 in calm air, where the estimate is noise that the
         correction would only pass on to the payload, near 1 in a gust."""
+
+    def set_model(self, model: NominalModel) -> None:
+        """Fly on from now with this model (an identified payload): its gains follow."""
+        self.m = model
+        self.c_active = 2.0 * self.p.damping_ratio * math.sqrt(model.stiffness_n_m * model.payload_mass_kg)
+        # the washouts restart at their next input: the static parts the new model changes (the estimator's
+        # force, the feed-forward's weight term) must not pass as a step
+        self.f_washout.y = math.nan
+        self.comp_washout.y = math.nan
 
     def _ref_derivatives(self, t_s: float, acc_z: float) -> tuple[float, float]:
         """Jerk (m/s^3) and snap (m/s^4) of the reference height by central differences of its acceleration."""

@@ -173,6 +173,55 @@ class SupervisorParams:
 
 
 @dataclass(frozen=True)
+class IdentifyParams:
+    """Online identification of the payload (``companion.identify``) and how its result is used."""
+
+    enabled: bool = False
+    mass_rel_std: float = 0.15
+    """Declared payload mass's relative 1-sigma uncertainty (the prior's weight)."""
+    stiffness_rel_std: float = 0.15
+    """Declared stiffness's relative 1-sigma uncertainty."""
+    svf_rad_s: float = 15.0
+    """Bandwidth of the state-variable filter (above the spring's frequency: 5.8 rad/s in case 1)."""
+    mass_window_s: float = 10.0
+    """Memory of the sums of N and a_z + g whose ratio is the payload's mass (used samples only)."""
+    mass_settle_s: float = 1.0
+    """Clean data after which the mass's relative uncertainty is the declared one; it falls as 1 / time."""
+    forget_s: float = 30.0
+    """Memory of the data (exponential forgetting); the prior is never forgotten."""
+    settle_s: float = 1.0
+    """Filter settling after a (re)start before samples count."""
+    max_gap_s: float = 0.5
+    gate_window_s: float = 0.2
+    gate_rel_residual: float = 0.15
+    """Samples are used while the equation's residual over the last ``gate_window_s`` stays below this fraction
+    of the signal (a gust breaks the equation: residual about 1.4x the signal)..."""
+    gate_hold_s: float = 1.5
+    """... and has for this long (a gust's onset and tail are not used either)."""
+    noise_floor_rise_s: float = 10.0
+    noise_floor_factor: float = 3.0
+    """A residual within this many times the lowest one lately (the telemetry's own noise) is clean too."""
+    min_residual_n_s2: float = 0.01
+    """Residual floor (N/s^2): the noise level below which the fit is not weighted further."""
+    min_ratio: float = 0.5
+    max_ratio: float = 2.0
+    """The identified mass and stiffness stay within these multiples of the declared ones."""
+    apply_rel_change: float = 0.05
+    """The estimator and law are rebuilt when the identified mass or stiffness moves this much (relative)."""
+    apply_max_rel_std: float = 0.05
+    """... and only once its relative 1-sigma is below this."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=(
+            "mass_rel_std", "stiffness_rel_std", "svf_rad_s", "mass_window_s", "mass_settle_s", "forget_s",
+            "max_gap_s", "gate_window_s", "gate_rel_residual", "noise_floor_rise_s", "noise_floor_factor",
+            "min_residual_n_s2", "min_ratio", "max_ratio", "apply_rel_change", "apply_max_rel_std",
+        ), non_negative=("settle_s", "gate_hold_s"))
+        if not self.min_ratio < 1.0 < self.max_ratio:
+            raise ValueError(f"need min_ratio < 1 < max_ratio, got {self.min_ratio}, {self.max_ratio}")
+
+
+@dataclass(frozen=True)
 class CompanionConfig:
     name: str = "default"
     model: NominalModel = field(default_factory=NominalModel)
@@ -180,6 +229,7 @@ class CompanionConfig:
     kalman: KalmanParams = field(default_factory=KalmanParams)
     law: LawParams = field(default_factory=LawParams)
     supervisor: SupervisorParams = field(default_factory=SupervisorParams)
+    identify: IdentifyParams = field(default_factory=IdentifyParams)
 
 
 def load_config(

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 
 from companion.estimators import Estimate, Estimator
+from companion.identify import Identified, PayloadIdentifier
 from companion.kalman import PayloadKalman
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
 from companion.model import CompanionConfig
@@ -19,6 +21,8 @@ from flightcore.records import Target, Telemetry
 from flightcore.trajectory import RefSample
 
 LAWS = ("off", "paper", "improved")
+SCHEDULE_EVERY_FRAMES = 10
+"""The identified payload is looked at every this many frames (10 Hz at 100 Hz telemetry): it moves slowly."""
 ESTIMATORS = ("observer", "kalman")
 DEFAULT_ESTIMATOR = {"off": "kalman", "paper": "observer", "improved": "kalman"}
 """The paper's law runs on the paper's observer; ours on the Kalman filter; ``off`` still estimates (scored)."""
@@ -73,6 +77,27 @@ class CompanionPipeline:
         self.estimate: Estimate | None = None
         self.frames = 0
         self.supervisor = Supervisor(cfg.supervisor)
+        self.identifier = (PayloadIdentifier(cfg.model, cfg.identify)
+                           if cfg.identify.enabled and isinstance(self.estimator, PayloadKalman) else None)
+        """Online identification of the payload (the Kalman filter's and the law's model follow it)."""
+        self.identified: Identified | None = None
+        self.model_updates = 0
+
+    def _schedule(self, idn: Identified | None) -> None:
+        """Give the estimator and the law the identified payload once it is sure of it and it has moved."""
+        self.identified = idn
+        if idn is None:
+            return
+        p = self.cfg.identify
+        cur = self.estimator.model  # type: ignore[attr-defined]
+        m = idn.mass_kg if idn.mass_rel_std <= p.apply_max_rel_std else cur.payload_mass_kg
+        k = idn.stiffness_n_m if idn.stiffness_rel_std <= p.apply_max_rel_std else cur.stiffness_n_m
+        if abs(m / cur.payload_mass_kg - 1.0) >= p.apply_rel_change or abs(k / cur.stiffness_n_m - 1.0) >= (
+                p.apply_rel_change):
+            new = replace(cur, payload_mass_kg=m, stiffness_n_m=k)
+            self.estimator.set_model(new)  # type: ignore[attr-defined]
+            self.law.set_model(new)
+            self.model_updates += 1
 
     def on_telemetry(self, tel: Telemetry) -> Target:
         """The target for a frame that arrived on time (in-process, lockstep)."""
@@ -84,6 +109,10 @@ class CompanionPipeline:
         supervisor's weight."""
         self.frames += 1
         self.estimate = self.estimator.update(tel)
+        if self.identifier is not None:
+            self.identifier.update(tel)
+            if self.frames % SCHEDULE_EVERY_FRAMES == 0:
+                self._schedule(self.identifier.result())
         t_m = tel.t_s - self.mission_t0_s
         ref = self.reference.sample(max(0.0, t_m))
         target = self.law.target(t_m, ref, self.estimate)
@@ -102,4 +131,6 @@ class CompanionPipeline:
             "d_est_m": getattr(self.law, "d_est_m", math.nan),
             "correction_m": getattr(self.law, "last_correction_m", math.nan),
             "weight": self.supervisor.weight,
+            "id_mass_kg": self.identified.mass_kg if self.identified else math.nan,
+            "id_stiffness_n_m": self.identified.stiffness_n_m if self.identified else math.nan,
         }
