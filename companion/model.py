@@ -176,7 +176,7 @@ class SupervisorParams:
 class IdentifyParams:
     """Online identification of the payload (``companion.identify``) and how its result is used."""
 
-    enabled: bool = False
+    enabled: bool = True
     mass_rel_std: float = 0.15
     """Declared payload mass's relative 1-sigma uncertainty (the prior's weight)."""
     stiffness_rel_std: float = 0.15
