@@ -35,17 +35,16 @@ def test_a_payload_ringing_on_its_spring_is_identified_from_a_wrong_declaration(
     declared = NominalModel(payload_mass_kg=TRUE_MASS_KG * 1.3, stiffness_n_m=TRUE_STIFFNESS_N_M * 0.7)
     idf = PayloadIdentifier(declared, IdentifyParams(enabled=True))
     g = declared.g_m_s2
-    res = None
     for k in range(3000):  # 30 s at 100 Hz
         t = k * 0.01
         # payload z_p = -l - sag + A cos(w t): the pull k (z - z_p - l) with the UAV fixed, its a_z = 0
         pull = TRUE_MASS_KG * g + TRUE_STIFFNESS_N_M * 0.02 * math.cos(w * t) * -1.0
         # the UAV is held still by a thrust that carries the pull (the IMU reads g: a_z = 0)
-        res = idf.update(_frame(t, declared.uav_mass_kg * g + pull, g))
+        idf.update(_frame(t, declared.uav_mass_kg * g + pull, g))
+    res = idf.result()
     assert res is not None
     assert res.mass_kg == pytest.approx(TRUE_MASS_KG, rel=0.01)
-    # with the UAV still, its equation alone gives w^2 (m_p a_z - f)'' ... here the UAV does not move: the
-    # spring shows only through the pull's own ringing, which fixes w^2 = k / m_p
+    # the UAV does not move: the spring shows only through the pull's own ringing, which fixes w^2 = k / m_p
     assert res.stiffness_n_m == pytest.approx(TRUE_STIFFNESS_N_M, rel=0.03)
     assert res.stiffness_rel_std < 0.05
 
