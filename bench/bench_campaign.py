@@ -1,7 +1,7 @@
 """Campaign benchmark: one flight's cost, throughput, Dask's overhead and its scaling, as ratios of one run.
 
 Prints, all measured in this run:
-- one in-process flight's CPU time over ``../shared/tools/calib.py``'s figure (target <= 1.0);
+- one in-process flight's CPU time over ``../shared/tools/calib.py``'s figure, each the best of three (target <= 1.0);
 - campaign throughput in flights per hour per core (2 workers);
 - Dask's overhead: the same flights on a warmed 2-process ``LocalCluster`` against a warmed bare
   ``ProcessPoolExecutor`` of 2 (target <= 5 %);
@@ -37,11 +37,18 @@ ROOT = Path(__file__).resolve().parents[1]
 CALIB = ROOT.parent / "shared" / "tools" / "calib.py"
 S_PER_H = 3600.0
 WARM_S = 0.5
+BEST_OF = 3
 
 
 def calib_cpu_s() -> float:
     out = subprocess.run([sys.executable, str(CALIB)], capture_output=True, text=True, check=True).stdout
     return float(out.split()[0])
+
+
+def _flight_cpu_s(flight) -> float:
+    c0 = time.process_time()
+    run_flight(flight.to_json())
+    return time.process_time() - c0
 
 
 def bench_spec(n_flights: int):
@@ -85,12 +92,11 @@ def main() -> int:
     a = ap.parse_args()
     spec = bench_spec(a.flights)
     n = len(flights(spec))
-    calib = calib_cpu_s()
     one = flights(spec)[1]
     run_flight(one.to_json())  # imports and caches
-    c0 = time.process_time()
-    run_flight(one.to_json())
-    flight_cpu = time.process_time() - c0
+    # best of BEST_OF for both (as timeit): on this VM a CPU-second workload varies by +-10 % from run to run
+    calib = min(calib_cpu_s() for _ in range(BEST_OF))
+    flight_cpu = min(_flight_cpu_s(one) for _ in range(BEST_OF))
     runs: dict[str, list[float]] = {"pool2": [], "dask2": [], "dask1": []}
     for _ in range(a.repeats):
         runs["pool2"].append(pool_wall_s(spec, 2))

@@ -152,6 +152,7 @@ class PayloadIdentifier:
         st[INFO], st[ETA], st[THETA] = i00, i00 * w2, w2
         self._st = st
         self._t = -math.inf
+        self._g, self._m_uav, self._kd_u = model.g_m_s2, model.uav_mass_kg, model.drag_k[0]
         self._mats: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     @property
@@ -180,7 +181,10 @@ class PayloadIdentifier:
         """Take one frame (``result`` gives the identification so far)."""
         if not math.isfinite(tel.accel_t_s):
             return
-        n_force, a_g = net_force(tel, self.model)
+        u, a_z = vertical_inputs(tel, self._g)
+        vz = tel.vel_m_s[2]
+        a_g = a_z + self._g
+        n_force = u - self._m_uav * a_g - self._kd_u * vz * abs(vz)  # net_force, with the model's numbers held
         if not (math.isfinite(n_force) and math.isfinite(a_g)):
             return
         t = tel.t_s

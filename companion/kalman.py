@@ -24,6 +24,10 @@ ROW_POS, ROW_VEL, ROW_NET = range(3)
 """Measurement kinds: height, vertical velocity, net vertical force on the UAV (``kalman_model``'s H_N)."""
 
 
+def _sample_time(row: tuple[float, int, float]) -> float:
+    return row[0]
+
+
 @njit(cache=True, inline="always")
 def _mm(a, b):  # noqa: ANN001, ANN202
     """a @ b as plain loops: on 5x5 arrays a BLAS call costs more than its arithmetic."""
@@ -82,6 +86,16 @@ def _update(x, P, z, R, H, eye):  # noqa: ANN001, ANN202, N803
         sis[j] = si
         nis[j] = y @ _mv(si, y)
     return ys, sis, nis
+
+
+@njit(cache=True)
+def _estimate_now(x, w, phi, gam, u, ahead):  # noqa: ANN001, ANN202
+    """[z, vz, z_p, vz_p, F_gust] of the blend w x_0 + (1 - w) x_1 of a bank's two filters (x_0 for one),
+    predicted ahead by (phi, gam) with the inputs u when ``ahead``."""
+    xb = x[0].copy() if x.shape[0] == 1 else w * x[0] + (1.0 - w) * x[1]
+    if ahead:
+        xb = _mv(phi, xb) + _mv(gam, u)
+    return xb[0], xb[1], xb[2], xb[3], xb[4]
 
 
 class KalmanBank:
@@ -179,6 +193,7 @@ class PayloadKalman:
 
     def __init__(self, model: NominalModel, params: KalmanParams, initial_zp_offset_m: float = 0.0) -> None:
         self.model = model
+        self._kd_u = model.drag_k[0]
         self.p = params
         self.A, self.B, self.H_net = kalman_model(model, params)
         self.n = n = self.A.shape[0]
@@ -202,9 +217,10 @@ class PayloadKalman:
         self._cache: dict[int, tuple[np.ndarray, ...]] = {}
         self._row_cache: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
         self._e = np.eye(n)
+        self._no_input = np.zeros((n, self.B.shape[1]))
         self._t = -math.inf
         self._u = known_inputs(0.0, 0.0)
-        self._seen = {"pos": -math.inf, "vel": -math.inf, "acc": -math.inf}
+        self._seen = (-math.inf, -math.inf, -math.inf)
         self._started = False
         self._offset = initial_zp_offset_m
         self.nis = 0.0
@@ -218,6 +234,7 @@ class PayloadKalman:
         moved into the spring, the payload's position following the spring's pull under the new stiffness.
         Covariances are kept; the discretisations are recomputed."""
         old, self.model = self.model, model
+        self._kd_u = model.drag_k[0]
         self.A, self.B, self.H_net = kalman_model(model, self.p)
         self._cache.clear()
         self._row_cache.clear()
@@ -258,7 +275,7 @@ class PayloadKalman:
         self.bank.x[:] = x0[: self.n]
         self.bank.P[:] = np.diag(p0[: self.n])
         self._t = min(tel.pos_t_s, tel.vel_t_s)
-        self._seen = {"pos": -math.inf, "vel": -math.inf, "acc": -math.inf}
+        self._seen = (-math.inf, -math.inf, -math.inf)
         self.gust_gate = GustGate(p.gust_detect_n, p.gust_release_s)
         self.f_slow = LowPass(p.gust_washout_s)
         self._blend_t = -math.inf
@@ -286,13 +303,13 @@ class PayloadKalman:
         self.bank.update(y, r_mat, h)
         self.nis = float(self.bank.nis[0])
 
-    def _blend(self, t_s: float) -> np.ndarray:
-        """The state estimate: the gust filter's in a gust, the calm filter's in calm air, weighted by the gust
-        activity the gust filter's force shows; while it is high the calm filter is restarted from the gust
-        filter, so it takes over from a good state when the air calms."""
+    def _blend(self, t_s: float) -> float:
+        """The gust filter's weight in the state estimate: 1 in a gust, 0 in calm air, from the gust activity the
+        gust filter's force shows; while it is high the calm filter is restarted from the gust filter, so it takes
+        over from a good state when the air calms (``_estimate_now`` blends)."""
         bank = self.bank
         if bank.size == 1:
-            return bank.x[0]
+            return 1.0
         dt = t_s - self._blend_t if math.isfinite(self._blend_t) else 0.0
         self._blend_t = t_s
         f = float(bank.x[0, 4])
@@ -300,7 +317,7 @@ class PayloadKalman:
         if w >= self.p.gust_hold_weight:
             bank.x[1], bank.P[1] = bank.x[0], bank.P[0]
         self.gust_weight = w
-        return w * bank.x[0] + (1.0 - w) * bank.x[1]
+        return w
 
     def update(self, tel: Telemetry) -> Estimate | None:
         if not (math.isfinite(tel.pos_t_s) and math.isfinite(tel.vel_t_s) and math.isfinite(tel.thrust_t_s)):
@@ -314,35 +331,37 @@ class PayloadKalman:
             # nothing to predict across (and an exponential of a huge interval overflows): start again
             self.restarts += 1
             self._start(tel)
-        u_now, a_z = vertical_inputs(tel, self.model.g_m_s2)
-        p = self.p
-        seen = self._seen
+        m, p = self.model, self.p
+        u_now, a_z = vertical_inputs(tel, m.g_m_s2)
+        pt, vt, at = tel.pos_t_s, tel.vel_t_s, tel.accel_t_s
+        sp, sv, sa = self._seen
+        # older than what we already used: arrived out of order
+        self.late_samples += (pt < sp - MIN_DT_S) + (vt < sv - MIN_DT_S) + (at < sa - MIN_DT_S)
         rows: list[tuple[float, int, float]] = []  # (t, measurement kind ROW_POS/VEL/NET, y - offset)
-        for key, ts in (("pos", tel.pos_t_s), ("vel", tel.vel_t_s), ("acc", tel.accel_t_s)):
-            if ts < seen[key] - MIN_DT_S:  # older than what we already used: arrived out of order
-                self.late_samples += 1
-        if tel.pos_t_s > seen["pos"]:
-            seen["pos"] = tel.pos_t_s
-            rows.append((tel.pos_t_s, ROW_POS, tel.pos_m[2]))
-        if tel.vel_t_s > seen["vel"]:
-            seen["vel"] = tel.vel_t_s
-            rows.append((tel.vel_t_s, ROW_VEL, tel.vel_m_s[2]))
-        m = self.model
+        if pt > sp:
+            sp = pt
+            rows.append((pt, ROW_POS, tel.pos_m[2]))
+        if vt > sv:
+            sv = vt
+            rows.append((vt, ROW_VEL, tel.vel_m_s[2]))
         vz = tel.vel_m_s[2]
-        if math.isfinite(tel.accel_t_s) and tel.accel_t_s > seen["acc"]:
-            seen["acc"] = tel.accel_t_s
-            kd_u, _ = m.drag_k
-            net = u_now - m.uav_mass_kg * (a_z + m.g_m_s2) - kd_u * vz * abs(vz)
-            rows.append((tel.accel_t_s, ROW_NET, net + m.stiffness_n_m * m.rest_length_m))
-        t_ref = min(tel.pos_t_s, tel.vel_t_s)
-        kept = [r for r in rows if abs(r[0] - t_ref) <= p.max_gap_s]  # a sample far from its frame's: garbage
+        if math.isfinite(at) and at > sa:
+            sa = at
+            net = u_now - m.uav_mass_kg * (a_z + m.g_m_s2) - self._kd_u * vz * abs(vz)
+            rows.append((at, ROW_NET, net + m.stiffness_n_m * m.rest_length_m))
+        self._seen = (sp, sv, sa)
+        t_ref = min(pt, vt)
+        gap = p.max_gap_s
+        kept = [r for r in rows if abs(r[0] - t_ref) <= gap]  # a sample far from its frame's: garbage
         self.rejected_samples += len(rows) - len(kept)
-        rows = sorted(kept, key=lambda r: r[0])
-        i = 0
-        while i < len(rows):
-            t = rows[i][0]
-            group = [r for r in rows[i:] if r[0] - t <= MIN_DT_S]
-            i += len(group)
+        kept.sort(key=_sample_time)
+        i, n = 0, len(kept)
+        while i < n:  # samples of one instant (within MIN_DT_S) are one update
+            t = kept[i][0]
+            j = i + 1
+            while j < n and kept[j][0] - t <= MIN_DT_S:
+                j += 1
+            group, i = kept[i:j], j
             if t < self._t - MIN_DT_S:
                 self.late_samples += len(group)
                 continue
@@ -354,11 +373,10 @@ class PayloadKalman:
         if math.isfinite(tel.accel_t_s):
             self._u = known_inputs(a_z, vz)
         # predict a copy forward to the frame time: the estimate is for now, not for when the samples were taken
-        x = self._blend(tel.t_s)
+        w = self._blend(tel.t_s)
         lag = tel.t_s - self._t
-        if MIN_DT_S < lag <= p.max_gap_s:
-            phi, gam, _ = self._mats(lag)
-            x = _mv(phi, x) + _mv(gam, self._u)
-        z, vz, zp, vzp, f_gust = x.tolist()[:5]
+        ahead = MIN_DT_S < lag <= p.max_gap_s
+        phi, gam, _ = self._mats(lag) if ahead else (self._e, self._no_input, None)
+        z, vz, zp, vzp, f_gust = _estimate_now(self.bank.x, w, phi, gam, self._u, ahead)
         fs = m.stiffness_n_m * (z - zp - m.rest_length_m) + m.damping_n_s_m * (vz - vzp)
         return Estimate(tel.t_s, zp, vzp, z, vz, f_gust, fs, self.nis, gust_weight=self.gust_weight)

@@ -27,7 +27,7 @@ from flightcore.frames import wrap_pi
 from flightcore.records import Target
 from flightcore.shaping import filter_step
 from sitl.params import AutopilotParams, PlantParams, SmcAxisGains
-from sitl.plant import IPHI, IPSI, ITHETA, IX, IY, IZ, State
+from sitl.plant import IPHI, IPSI, ITHETA, IX, IY, IZ, Plant, State, _advance
 
 _wrap_pi = njit(inline="always")(wrap_pi)
 _filter_step = njit(inline="always")(filter_step)
@@ -131,6 +131,17 @@ def _smc_step(t_s, s, tgt, t_set_s, filt, k):  # noqa: ANN001, ANN202, PLR0914
     return (u1, u2, u3, u4), (phc, dphc, ddphc, thc, dthc, ddthc, psc, dpsc, ddpsc), (phc, thc, psc)
 
 
+@njit(cache=True)
+def _smc_tick(  # noqa: ANN201
+    t_s, s, tgt, t_set_s, filt, k, u_act, lim, lag_alpha, dt, k0, n_steps, wx, wy, wz, inv_dt, c, slack  # noqa: ANN001
+):
+    """``_smc_step`` and the plant's ``_advance`` with its command, in one compiled call (the tick's two kernels
+    cost more to call from Python than to run)."""
+    u, filt, att = _smc_step(t_s, s, tgt, t_set_s, filt, k)
+    s, u_act, w, slack, events = _advance(s, u_act, u, lim, lag_alpha, dt, k0, n_steps, wx, wy, wz, inv_dt, c, slack)
+    return u, filt, att, s, u_act, w, slack, events
+
+
 def _gains(g: SmcAxisGains) -> tuple[float, float, float]:
     return g.lam, g.eta, g.eps
 
@@ -151,6 +162,7 @@ class Autopilot:
         pos = (initial_state[IX], initial_state[IY], initial_state[IZ])
         self.held = HeldTarget(Target(pos_m=pos, yaw_rad=initial_state[IPSI]), 0.0)
         self.last_thrust_n = self.m_tilde * self.g
+        self.last_u: tuple[float, float, float, float] = (self.last_thrust_n, 0.0, 0.0, 0.0)
         self.last_att_cmd: tuple[float, float, float] = (0.0, 0.0, initial_state[IPSI])
 
     def _constants(self) -> tuple[float, ...]:
@@ -167,6 +179,18 @@ class Autopilot:
     def reset_attitude_filters(self, s: State) -> None:
         """Re-seed the command filters at the current attitude (e.g. on arming)."""
         self._filt = (s[IPHI], 0.0, 0.0, s[ITHETA], 0.0, 0.0, s[IPSI], 0.0, 0.0)
+
+    def tick_plant(self, plant: Plant, wind_table: tuple, k0: int, n_steps: int) -> tuple[float, float, float]:
+        """``update`` at the plant's step ``k0`` and ``plant.advance`` of its command over ``n_steps``, as one
+        compiled call (the same kernels); returns the air of the last step."""
+        held = self.held
+        u, self._filt, self.last_att_cmd, state, u_act, wind, slack, events = _smc_tick(
+            k0 * plant.dt_s, plant.state, held.flat, held.t_set_s, self._filt, self._k, plant.u_act, plant.limits,
+            plant.lag_alpha, plant.dt_s, k0, n_steps, *wind_table, plant.constants, plant.slack)
+        plant.stepped(state, u_act, slack, events)
+        self.last_thrust_n = u[0]
+        self.last_u = u
+        return wind
 
     def update(self, t_s: float, s: State) -> tuple[float, float, float, float]:
         """One control step at time t_s for state s: returns thrust (N) and body torques (N m)."""

@@ -357,6 +357,28 @@ class Plant:
         self.slack_events += events
         return wind
 
+    @property
+    def limits(self) -> tuple[float, float, float, float]:
+        """The actuator limits as ``_advance`` reads them."""
+        return self._limits
+
+    @property
+    def lag_alpha(self) -> float:
+        return self._lag_alpha
+
+    @property
+    def constants(self) -> tuple:
+        return self._ct
+
+    @property
+    def slack(self) -> bool:
+        return self._slack
+
+    def stepped(self, state: State, u_act: tuple[float, float, float, float], slack: bool, events: int) -> None:
+        """Take the result of ``_advance`` run by a caller's compiled step (``sitl.autopilot.Autopilot.tick_plant``)."""
+        self.state, self.u_act, self._slack = state, u_act, slack
+        self.slack_events += events
+
     def accelerations(self, wind: tuple[float, float, float]) -> tuple[float, ...]:
         """The 7 accelerations [ax, ay, az, dp, dq, dr, azp] now, with the actuators as they are and the air
         ``wind`` (m/s)."""

@@ -13,7 +13,7 @@ import random
 from collections import deque
 from dataclasses import dataclass, field
 
-from flightcore.records import Telemetry
+from flightcore.records import ZERO3, Telemetry
 from sitl.params import SensorChannel, SensorParams
 from sitl.plant import IP, IPHI, IPSI, ITHETA, IVX, IX, State
 
@@ -21,14 +21,8 @@ CHANNELS = ("position", "velocity", "attitude", "rates", "accel", "gyro", "thrus
 TIME_EPS_S = 1e-9
 _STATE_INDEX = {"position": IX, "velocity": IVX, "attitude": IPHI, "rates": IP, "gyro": IP}
 """Channels that read three consecutive state components, from this index."""
-_FIELDS = (
-    ("position", "pos_m", "pos_t_s"),
-    ("velocity", "vel_m_s", "vel_t_s"),
-    ("attitude", "att_rad", "att_t_s"),
-    ("rates", "rates_rad_s", "rates_t_s"),
-    ("accel", "accel_m_s2", "accel_t_s"),
-    ("gyro", "gyro_rad_s", "gyro_t_s"),
-)
+_FRAME_CHANNELS = ("position", "velocity", "attitude", "rates", "accel", "gyro")
+"""The channels in ``Telemetry``'s field order (then the thrust)."""
 
 
 def specific_force_body(
@@ -117,15 +111,10 @@ class SensorSuite:
     def telemetry(self, t_s: float) -> Telemetry:
         """The frame a companion sees at t_s: the latest delivered sample of each channel."""
         self.poll(t_s)
-        ch = self._ch
-        kw: dict[str, object] = {"t_s": t_s}
-        for name, key, tkey in _FIELDS:
-            c = ch[name]
-            if c.latest is not None:
-                kw[key] = c.latest
-                kw[tkey] = c.latest_t_s
-        c = ch["thrust"]
-        if c.latest is not None:
-            kw["thrust_n"] = c.latest[0]
-            kw["thrust_t_s"] = c.latest_t_s
-        return Telemetry(**kw)  # type: ignore[arg-type]
+        vals: list[object] = [t_s]
+        for name in _FRAME_CHANNELS:  # Telemetry's field order: (value, time) per channel
+            c = self._ch[name]
+            vals += (c.latest, c.latest_t_s) if c.latest is not None else (ZERO3, -math.inf)
+        c = self._ch["thrust"]
+        vals += (c.latest[0], c.latest_t_s) if c.latest is not None else (0.0, -math.inf)
+        return Telemetry(*vals)  # type: ignore[arg-type]

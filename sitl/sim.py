@@ -14,6 +14,7 @@ telemetry frames at ``scenario.sensors.telemetry_rate_hz`` and its targets are w
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 from collections.abc import Mapping
@@ -24,7 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from flightcore.records import Target, Telemetry
-from sitl.autopilot import propagate_series
+from sitl.autopilot import Autopilot, propagate_series
 from sitl.autopilots import make_autopilot
 from sitl.dryden import generate_gust
 from sitl.params import PlantParams, Scenario
@@ -72,6 +73,16 @@ def _stride(rate_hz: float, base_hz: float, what: str) -> int:
     if abs(n - round(n)) > 1e-9 or round(n) < 1:
         raise ValueError(f"{what} {rate_hz:g} Hz must divide the autopilot rate {base_hz:g} Hz")
     return round(n)
+
+
+def _rows(rows: list) -> np.ndarray:
+    """A logged column (floats, or tuples of one width) as a float array: through one flat iterator, which costs
+    half of ``np.asarray`` on 25,000 tuples."""
+    if not rows or not isinstance(rows[0], tuple):
+        return np.asarray(rows, dtype=float)
+    width = len(rows[0])
+    flat = np.fromiter(itertools.chain.from_iterable(rows), dtype=float, count=len(rows) * width)
+    return flat.reshape(len(rows), width)
 
 
 def sub_seed(seed: int, stream: str) -> int:
@@ -167,9 +178,13 @@ class Vehicle:
         The thrust sample is the command that acted over the period just flown, consistent with the
         acceleration the IMU measures at its end.
         """
-        k, plant = self.k_steps, self.plant
-        self.u_cmd = self.autopilot.update(k * self.dt_s, plant.state)
-        self.wind = plant.advance(self.u_cmd, self.gust.table, k, self.n_sub)
+        k, plant, ap = self.k_steps, self.plant, self.autopilot
+        if type(ap) is Autopilot:  # the paper's autopilot: control step and physics in one compiled call
+            self.wind = ap.tick_plant(plant, self.gust.table, k, self.n_sub)
+            self.u_cmd = ap.last_u
+        else:
+            self.u_cmd = ap.update(k * self.dt_s, plant.state)
+            self.wind = plant.advance(self.u_cmd, self.gust.table, k, self.n_sub)
         self.k_steps = k + self.n_sub
         t = self.k_steps * self.dt_s
         sensors = self.sensors
@@ -256,7 +271,7 @@ def run(
             cols["stage"].append(r.stage)
         if k < n_ticks:
             veh.tick()
-    arrays = {k: np.asarray(v, dtype=float) for k, v in cols.items()}
+    arrays = {k: _rows(v) for k, v in cols.items()}
     arrays["stage"] = arrays["stage"].astype(int)
     arrays["target"] = propagate_series(arrays.pop("held"), arrays.pop("t_set"), arrays["t"])
     arrays["azp"], arrays["tension"] = truth_series(arrays["state"], arrays["u"], arrays["wind"], plant.c.as_tuple())
