@@ -25,8 +25,9 @@ import socket
 import struct
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, BinaryIO
+from typing import Any
 
+from flightcore.rotlog import LogCap, RotatingLog
 from flightcore.wire import COMPONENT_ID, SYSTEM_ID, mavlink
 from flightcore.wire.endpoint import Endpoint
 from flightcore.wire.fastparse import new_parser, reset_parser
@@ -56,22 +57,41 @@ class Security:
     verifier: Verifier
 
 
-class TLog:
-    """MAVProxy's .tlog: for every packet, an 8-byte big-endian timestamp (unix µs) then the raw packet."""
+TLOG_CHUNK_BYTES = 65536
+TLOG_CHUNKS_PER_FILE = 8
+"""Records are written in chunks of about TLOG_CHUNK_BYTES (whole records only), at most 1/8 of the size cap."""
 
-    def __init__(self, path: str, clock_us: Callable[[], int]) -> None:
-        self._f: BinaryIO = open(path, "wb")  # noqa: SIM115 - closed by close()
+
+class TLog:
+    """MAVProxy's .tlog: for every packet, an 8-byte big-endian timestamp (unix µs) then the raw packet.
+
+    Size-capped like the other logs (``flightcore.rotlog``: ``NAME.1`` ... at ``cap``): records are buffered and
+    handed over in whole-record chunks, so no record is ever split between two files and each file reads alone.
+    """
+
+    def __init__(self, path: str, clock_us: Callable[[], int], cap: LogCap | None = None) -> None:
+        cap = cap or LogCap()
+        self._log = RotatingLog(path, cap, lambda: b"")
+        self._chunk = max(1, min(TLOG_CHUNK_BYTES, int(cap.max_bytes) // TLOG_CHUNKS_PER_FILE))
+        self._buf = bytearray()
         self._clock_us = clock_us
         self.records = 0
 
     def write(self, packet: bytes | bytearray) -> None:
-        self._f.write(TLOG_STAMP.pack(self._clock_us()) + packet)
+        self._buf += TLOG_STAMP.pack(self._clock_us())
+        self._buf += packet
         self.records += 1
+        if len(self._buf) >= self._chunk:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._buf:
+            self._log.write(bytes(self._buf))
+            self._buf.clear()
 
     def close(self) -> None:
-        if not self._f.closed:
-            self._f.flush()
-            self._f.close()
+        self.flush()
+        self._log.close()
 
 
 class Link:

@@ -104,7 +104,7 @@ class SitlServer:
                 floor = self.signing_state.load()  # SigningStateError: the caller's usage error
             signer = Signer(opts.signing_key)
             self.security = Security(signer, Verifier(signer, UNSIGNED_ACCEPTED, floor))
-        self.tlog = TLog(opts.tlog, lambda: SIM_EPOCH_UNIX_US + self.now_us) if opts.tlog else None
+        self.tlog = TLog(opts.tlog, lambda: SIM_EPOCH_UNIX_US + self.now_us, opts.log_cap) if opts.tlog else None
         self._signing_reported = 0
         self._crash_logged = 0
         """The last flight whose crash is in the truth log."""
