@@ -23,9 +23,13 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(VPY) -m mission demo
 
+# Two pytest workers (pytest-xdist), one per core, a test file each at a time (module fixtures run once): most
+# tests wait on processes and sockets, so the suite takes about half the serial time and every test runs beside
+# another one, as under load (no test asserts a wall-clock duration).
+PYTEST_WORKERS ?= 2
 test: $(STAMP)
 	$(VPY) -m ruff check .
-	$(VPY) -m pytest -q
+	$(VPY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile
 
 # The suite while LOAD_PROCS busy loops compete for the cores (2 on the development machine); the trap stops them
 # however pytest ends.
