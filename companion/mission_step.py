@@ -194,7 +194,9 @@ class MissionStep:
             self.link.send(mio.lockstep_answer(ms))
 
     def _send_hold(self, ms: int) -> None:
-        assert self.hold_pos is not None
+        if self.hold_pos is None:  # ``hold_here`` asked for the next position, and this frame brought it
+            self.hold_pos = self.last_pos
+        assert self.hold_pos is not None  # the transition sends a hold only with a position to hold
         self.link.send(mio.hold_target(ms, self.hold_pos, self.last_yaw, *self.session.target_ids()))
         self.commander.sent(ms, self.hold_pos, 0.0)
 
