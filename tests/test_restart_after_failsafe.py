@@ -55,8 +55,11 @@ class Procs:
         return self.start("companion", "companion", f"udpin:127.0.0.1:{port}", "--mission", str(self.mission),
                           "--log", str(self.log), "--quiet", "--autopilot-land-s", repr(LAND_AFTER_S), *extra)
 
-    def records(self) -> list[dict[str, Any]]:
+    def records(self, live: bool = False) -> list[dict[str, Any]]:
+        """The log's records; ``live`` while the companion writes (a line being written is not read yet)."""
         data = self.log.read_bytes() if self.log.exists() else b""
+        if live:
+            data = data[: data.rfind(b"\n") + 1]
         assert data == b"" or data.endswith(b"\n")  # whole lines only, after any kill
         return [json.loads(line) for line in data.splitlines()]
 
@@ -98,7 +101,7 @@ def test_restart_after_a_failsafe_landing_does_not_fly_again_unless_resumed(proc
         procs.start("sitl", "sitl", "--speedup", "4", "--out", f"udpout:127.0.0.1:{port}",
                     "--out", f"udpout:127.0.0.1:{gcs_port}", "--truth-log", str(procs.tmp / "truth.csv"))
         deadline = time.monotonic() + TIMEOUT_S
-        while not any(r["type"] == "frame" and r["t"] > 5.0 for r in procs.records()):
+        while not any(r["type"] == "frame" and r["t"] > 5.0 for r in procs.records(live=True)):
             assert time.monotonic() < deadline, "never flew"
             time.sleep(0.05)
         comp.kill()  # in the air
