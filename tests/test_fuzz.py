@@ -31,6 +31,7 @@ from companion.flight_state import Phase
 from companion.flightlog import JsonlLog
 from companion.mavlink_io import MavlinkLink
 from companion.plan import DaemonOptions, build_plan
+from flightcore.units import MS_PER_S
 from flightcore.wire.endpoint import Endpoint
 from labtools import fuzz
 from labtools.client import MASK_POS, MavClient
@@ -434,6 +435,8 @@ def test_real_sitl_survives_fuzz_while_a_client_holds_guided(tmp_path: Any) -> N
             targets = [("127.0.0.1", listen)] * 4 + [client.peer]
             stream = FuzzStream(FuzzConfig(Receiver.VEHICLE, seed=2024))
             heartbeats: list[float] = []
+            """The SITL's boot time (s) at each HEARTBEAT: its 1 Hz is on its own clock, not the wall's."""
+            boot_s: float | None = None
             last: dict[str, Any] = {}
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fz:
                 t0 = time.monotonic()
@@ -449,13 +452,17 @@ def test_real_sitl_survives_fuzz_while_a_client_holds_guided(tmp_path: Any) -> N
                         client.position_target(0, MASK_POS, hold)
                         next_target += 0.1
                     for m in client.poll(0.002):
-                        if m.get_type() == "HEARTBEAT":
-                            heartbeats.append(time.monotonic())
+                        if getattr(m, "time_boot_ms", None) is not None:
+                            boot_s = m.time_boot_ms / MS_PER_S
+                        if m.get_type() == "HEARTBEAT" and boot_s is not None:
+                            heartbeats.append(boot_s)
                         last[m.get_type()] = m
-                t1 = time.monotonic()
             assert sitl.poll() is None  # alive
-            gaps = [b - a for a, b in zip([t0, *heartbeats], [*heartbeats, t1], strict=True)]
-            assert len(heartbeats) >= math.floor(t1 - t0) - 1 and max(gaps) < 1.6, gaps
+            # every second of the SITL's time a HEARTBEAT, through the fuzz (boot time: a loaded machine slows the
+            # SITL's clock against the wall, not its heartbeat against its clock)
+            gaps = [b - a for a, b in zip(heartbeats, heartbeats[1:], strict=False)]
+            span = heartbeats[-1] - heartbeats[0] if heartbeats else 0.0
+            assert len(heartbeats) >= max(3, math.floor(span)) and max(gaps) < 1.6, gaps
             hb = last["HEARTBEAT"]
             assert hb.custom_mode == mavlink.COPTER_MODE_GUIDED and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             lp = client.recv_match("LOCAL_POSITION_NED", timeout_s=2.0)
