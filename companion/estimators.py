@@ -71,6 +71,12 @@ def vertical_inputs(tel: Telemetry, g_m_s2: float) -> tuple[float, float]:
     return tel.thrust_n * cph * cth, a_z
 
 
+def net_vertical_force(u_z: float, a_z: float, vz: float, uav_mass_kg: float, g: float, kd_u: float) -> float:
+    """The net vertical force on the UAV besides its weight and still-air drag (N): the attachment's pull minus
+    the gust force, from the vertical thrust u_z (N), the world vertical acceleration a_z (m/s^2) and vz (m/s)."""
+    return u_z - uav_mass_kg * (a_z + g) - kd_u * vz * abs(vz)
+
+
 def known_inputs(thrust_z_n: float, vz_m_s: float) -> np.ndarray:
     """The known input vector [vertical thrust (N), 1 (affine terms), vz |vz| (still-air drag)]."""
     return np.array([thrust_z_n, 1.0, vz_m_s * abs(vz_m_s)])

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.linalg
 from numba import njit
 
-from companion.estimators import DT_KEY_SCALE, vertical_inputs
+from companion.estimators import DT_KEY_SCALE, net_vertical_force, vertical_inputs
 from companion.model import IdentifyParams, NominalModel
 from flightcore.records import Telemetry
 
@@ -41,9 +41,7 @@ def net_force(tel: Telemetry, m: NominalModel) -> tuple[float, float]:
     """Net vertical force on the UAV besides its weight and still-air drag (N) and its acceleration a_z + g
     (m/s^2), from one frame's thrust, attitude, IMU and velocity."""
     u, a_z = vertical_inputs(tel, m.g_m_s2)
-    kd_u, _ = m.drag_k
-    vz = tel.vel_m_s[2]
-    return u - m.uav_mass_kg * (a_z + m.g_m_s2) - kd_u * vz * abs(vz), a_z + m.g_m_s2
+    return net_vertical_force(u, a_z, tel.vel_m_s[2], m.uav_mass_kg, m.g_m_s2, m.drag_k[0]), a_z + m.g_m_s2
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,9 +180,8 @@ class PayloadIdentifier:
         if not math.isfinite(tel.accel_t_s):
             return
         u, a_z = vertical_inputs(tel, self._g)
-        vz = tel.vel_m_s[2]
         a_g = a_z + self._g
-        n_force = u - self._m_uav * a_g - self._kd_u * vz * abs(vz)  # net_force, with the model's numbers held
+        n_force = net_vertical_force(u, a_z, tel.vel_m_s[2], self._m_uav, self._g, self._kd_u)
         if not (math.isfinite(n_force) and math.isfinite(a_g)):
             return
         t = tel.t_s

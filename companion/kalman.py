@@ -14,7 +14,15 @@ import numpy as np
 import scipy.linalg
 from numba import njit
 
-from companion.estimators import DT_KEY_SCALE, MIN_DT_S, Estimate, finite_samples, known_inputs, vertical_inputs
+from companion.estimators import (
+    DT_KEY_SCALE,
+    MIN_DT_S,
+    Estimate,
+    finite_samples,
+    known_inputs,
+    net_vertical_force,
+    vertical_inputs,
+)
 from companion.filters import GustGate, LowPass
 from companion.model import KalmanParams, NominalModel
 from flightcore.records import Telemetry
@@ -347,7 +355,7 @@ class PayloadKalman:
         vz = tel.vel_m_s[2]
         if math.isfinite(at) and at > sa:
             sa = at
-            net = u_now - m.uav_mass_kg * (a_z + m.g_m_s2) - self._kd_u * vz * abs(vz)
+            net = net_vertical_force(u_now, a_z, vz, m.uav_mass_kg, m.g_m_s2, self._kd_u)
             rows.append((at, ROW_NET, net + m.stiffness_n_m * m.rest_length_m))
         self._seen = (sp, sv, sa)
         t_ref = min(pt, vt)
