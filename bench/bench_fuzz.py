@@ -56,6 +56,7 @@ from sitl.mav.streams import SIM_EPOCH_UNIX_US  # noqa: E402
 COMPANION_FLIGHT_PARAMS = frozenset({PARAM_GUID_TIMEOUT, PARAM_FS_LAND, PARAM_SPEED_UP})
 """Set by the companion for the flight and restored after it: their change is not the fuzz's."""
 SCENARIO = "case1"
+VEHICLE = "paper_case1"  # the vehicle file sitl/scenarios/case1.toml names
 MISSION = "five_stage.waypoints"
 LAW = "improved"
 RATE_HZ = 100.0
@@ -180,7 +181,7 @@ def main() -> int:
     clog = d / "companion.jsonl"
     land_time_s = load_mission(MISSION).land_time_s() or 0.0
     comp_cmd = [sys.executable, "-m", "companion", f"udpin:{LOOPBACK}:{comp_port}", "--mission", MISSION,
-                "--attenuation", LAW, "--companion-config", SCENARIO, "--sensors", "ideal", "--rate-hz", f"{RATE_HZ:g}",
+                "--attenuation", LAW, "--vehicle", VEHICLE, "--sensors", "ideal", "--rate-hz", f"{RATE_HZ:g}",
                 "--log", str(clog), "--quiet", "--exit-on-link-loss", "--takeoff-handover-m", "0"]
     sitl_cmd = [sys.executable, "-m", "sitl", "--scenario", SCENARIO, "--seed", str(args.seed), "--speedup", "1",
                 "--out", f"udpout:{LOOPBACK}:{comp_port}", "--out", f"udpout:{LOOPBACK}:{gcs.port}",

@@ -43,6 +43,7 @@ from flightcore.missionfile import load_mission  # noqa: E402
 from mission.fly import free_udp_port, stop_process  # noqa: E402
 
 SCENARIO = "case1"
+VEHICLE = "paper_case1"  # the vehicle file sitl/scenarios/case1.toml names
 LAW = "improved"
 RATE_HZ = 100.0
 WARMUP_S = 120.0
@@ -182,7 +183,7 @@ def main() -> int:
     clog = d / "companion.jsonl"
     env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1", "OPENBLAS_NUM_THREADS": "1"}
     comp_cmd = [sys.executable, "-m", "companion", f"udpin:{LOOPBACK}:{comp_port}", "--mission", str(mission),
-                "--attenuation", LAW, "--companion-config", SCENARIO, "--sensors", "ideal", "--rate-hz", f"{RATE_HZ:g}",
+                "--attenuation", LAW, "--vehicle", VEHICLE, "--sensors", "ideal", "--rate-hz", f"{RATE_HZ:g}",
                 "--log", str(clog), "--quiet", "--exit-on-link-loss", "--takeoff-handover-m", "0"]
     sitl_cmd = [sys.executable, "-m", "sitl", "--scenario", SCENARIO, "--speedup", "1",
                 "--out", f"udpout:{LOOPBACK}:{comp_port}", "--out", f"udpout:{LOOPBACK}:{hb.port}"]

@@ -27,7 +27,8 @@ from companion.flight_state import EXIT_USAGE  # noqa: E402
 from companion.flightlog import JsonlLog  # noqa: E402
 from companion.mavlink_io import MavlinkLink  # noqa: E402
 from companion.pipeline import ESTIMATORS, LAWS  # noqa: E402
-from companion.plan import DEFAULT_ENDPOINT, DEFAULT_HANDOVER_M, DaemonOptions, build_plan, config_for_scenario  # noqa: E402
+from companion.plan import DEFAULT_ENDPOINT, DEFAULT_HANDOVER_M, DaemonOptions, build_plan  # noqa: E402
+from companion.vehicle import SENSOR_PROFILES, shipped_vehicles  # noqa: E402
 from flightcore.config import ScenarioError  # noqa: E402
 from flightcore.missionfile import MissionError  # noqa: E402
 from flightcore.rotlog import DEFAULT_KEEP, DEFAULT_MAX_MB, LogCap  # noqa: E402
@@ -71,12 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mission", default="five_stage.waypoints", help="QGC WPL 110 file (or a shipped name)")
     ap.add_argument("--attenuation", choices=LAWS, default="improved", help="attenuation law")
     ap.add_argument("--estimator", choices=ESTIMATORS, default=None, help="override the law's estimator")
-    ap.add_argument("--companion-config", "--config", dest="config", default=None,
-                    help="companion config name or TOML (default: per --scenario-hint; --config is the old name)")
-    ap.add_argument("--scenario-hint", default=None, help="pick the companion config named like this scenario")
-    ap.add_argument(
-        "--sensors", choices=("ideal", "realistic"), default="ideal", help="what the companion assumes of the noise"
-    )
+    ap.add_argument("--vehicle", metavar="NAME|FILE", default=None,
+                    help="vehicle file: the declared vehicle and payload (required; shipped: "
+                    f"{', '.join(shipped_vehicles())})")
+    ap.add_argument("--tuning", metavar="NAME|FILE", default=None,
+                    help="tuning file over the shipped tuning (companion/configs; e.g. fast_gust_state)")
+    ap.add_argument("--sensors", choices=SENSOR_PROFILES, default=None,
+                    help="what the companion assumes of the streams' noise (default: the vehicle file's profile)")
     ap.add_argument("--rate-hz", type=_positive, default=None, help="telemetry rate (default: 100 ideal, 50 realistic)")
     ap.add_argument("--model-mass-scale", type=_positive, default=1.0, help="companion's payload mass x this")
     ap.add_argument("--model-stiffness-scale", type=_positive, default=1.0, help="companion's stiffness x this")
@@ -134,7 +136,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def options_from_args(a: argparse.Namespace) -> DaemonOptions:
     Endpoint.parse(a.endpoint).resolve("ENDPOINT")  # a host that does not resolve: exit 2 now, not a silent wait
-    config = a.config or (config_for_scenario(a.scenario_hint) if a.scenario_hint else "default")
     fs = replace(
         FailsafeParams(),
         stale_s=a.stale_s,
@@ -153,7 +154,8 @@ def options_from_args(a: argparse.Namespace) -> DaemonOptions:
         mission=a.mission,
         attenuation=a.attenuation,
         estimator=a.estimator,
-        config=config,
+        vehicle=a.vehicle,
+        tuning=a.tuning,
         sensors=a.sensors,
         rate_hz=a.rate_hz,
         model_mass_scale=a.model_mass_scale,

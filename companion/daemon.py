@@ -71,7 +71,6 @@ from companion.plan import (
     DaemonOptions,
     FlightPlan,
     build_plan,
-    config_for_scenario,
     start_record,
 )
 from companion.session import AutopilotSession
@@ -79,7 +78,7 @@ from companion.session import AutopilotSession
 __all__ = [
     "DEFAULT_ENDPOINT", "DEFAULT_HANDOVER_M", "EXIT_ABORTED", "EXIT_ERROR", "EXIT_LINK_LOST", "EXIT_OK",
     "EXIT_REFUSED", "EXIT_TAKEN_OVER", "EXIT_USAGE", "CompanionDaemon", "DaemonOptions", "FlightPlan", "JsonlLog",
-    "Phase", "PreviousRun", "build_plan", "config_for_scenario",
+    "Phase", "PreviousRun", "build_plan",
 ]  # fmt: skip
 
 POLL_S = 0.05

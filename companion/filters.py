@@ -24,7 +24,8 @@ class LowPass:
 @dataclass(slots=True)
 class GustGate:
     """Gust activity in [0, 1]: e^2 / (e^2 + g^2) of the peak envelope e (N) of a gust-force signal, with an
-    instant attack and a ``release_s`` release; g = ``threshold_n`` (<= 0: always 1)."""
+    instant attack and a ``release_s`` release; g = ``threshold_n`` (<= 0: always 1). Any signal in the
+    threshold's unit will do (the height loop's gate feeds it metres)."""
 
     threshold_n: float
     release_s: float

@@ -58,8 +58,9 @@ class StartRecord(LogRecord):
     source: str
     attenuation: str
     estimator: str
-    config: str
-    sensors: str | None
+    vehicle: str
+    tuning: str | None
+    sensors: str
     endpoint: str
     rate_hz: float
     land_time_s: float

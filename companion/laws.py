@@ -118,7 +118,7 @@ class ImprovedLaw:
 
     name = "improved"
 
-    def __init__(self, model: NominalModel, p: LawParams, reference: ReferenceFn) -> None:
+    def __init__(self, model: NominalModel, p: LawParams, reference: ReferenceFn, pos_noise_m: float = 0.0) -> None:
         self.m = model
         self.p = p
         self.reference = reference
@@ -133,6 +133,8 @@ class ImprovedLaw:
         self.gate = GustGate(p.gate_force_n, p.gate_release_s)
         """Noise gate (``gate_force_n`` 0: none): near 0 in calm air, where the estimate is noise that the
         correction would only pass on to the payload, near 1 in a gust."""
+        self.track_gate = GustGate(p.track_snr * pos_noise_m, p.track_release_s)
+        """The height loop's weight from the UAV's height error in units of its position noise (``track_snr``)."""
 
     def set_model(self, model: NominalModel) -> None:
         """Fly on from now with this model (an identified payload): its gains follow."""
@@ -203,7 +205,7 @@ class ImprovedLaw:
         if w > 0.0:
             e_z = est.z_m - (ref.pos[2] + dz)
             e_v = est.vz_m_s - (vzd + dvz)
-            daz -= w * w * e_z + 2.0 * self.p.track_zeta * w * e_v
+            daz -= self.track_gate(e_z, dt) * (w * w * e_z + 2.0 * self.p.track_zeta * w * e_v)
         dz, dvz, daz = self.limit(t_s, dz, dvz, daz)
         self.d_est_m = est.zp_m - (ref.pos[2] - m.rest_length_m)
         self.last_correction_m = dz

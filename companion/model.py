@@ -1,6 +1,7 @@
 """The companion's own model of the vehicle and payload: its configuration, never the plant's truth.
 
-Loaded from TOML (``companion/configs/*.toml``); a mismatch with the simulated plant is the normal case.
+Loaded from a vehicle file (``companion/vehicles/*.toml``, ``companion.vehicle``) over the tuning
+(``companion/configs/*.toml``); a mismatch with the simulated plant is the normal case.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.vehicle import load_vehicle
 from flightcore.config import ScenarioError, build_dataclass, check_ranges, merge_tables, read_toml
 
 CONFIG_PACKAGE = "companion.configs"
@@ -117,6 +119,13 @@ class LawParams:
     track_omega_rad_s: float = 8.0
     """Bandwidth of the companion's own height-tracking loop in the acceleration target (0 = none)."""
     track_zeta: float = 0.7
+    track_snr: float = 0.0
+    """> 0: the height loop acts with weight E^2 / (E^2 + (track_snr x sigma)^2), E the peak envelope of the UAV's
+    height error (m) and sigma the position noise the companion assumes (``kalman.pos_std_m``): the loop holds the
+    UAV's height where the autopilot visibly cannot, and there what it gains outweighs the position noise it feeds
+    to the payload; in calm air it stays out (0: always on). A ratio to the vehicle's own noise, not a gust level."""
+    track_release_s: float = 2.0
+    """Release time constant of the height error's envelope (s)."""
     washout_s: float = 5.0
     """Time constant of the washout that keeps the static part of the force estimates out of the law."""
     force_filter_omega_rad_s: float = 15.0
@@ -223,7 +232,13 @@ class IdentifyParams:
 
 @dataclass(frozen=True)
 class CompanionConfig:
-    name: str = "default"
+    """Everything the companion runs with: the declared vehicle (``name``, ``model``, the identification's prior
+    weights) and the tuning (``load_config``)."""
+
+    name: str = "paper_case1"
+    """The vehicle file's name."""
+    sensors: str = "ideal"
+    """The sensor profile assumed of the autopilot's streams."""
     model: NominalModel = field(default_factory=NominalModel)
     observer: ObserverParams = field(default_factory=ObserverParams)
     kalman: KalmanParams = field(default_factory=KalmanParams)
@@ -233,26 +248,39 @@ class CompanionConfig:
 
 
 def load_config(
-    name_or_path: str = "default", sensors: str | None = None, overrides: dict[str, Any] | None = None
+    vehicle: str | None,
+    sensors: str | None = None,
+    tuning: str | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> CompanionConfig:
-    """A companion configuration by package name (``case1``) or TOML path; ``extends`` inherits another.
+    """The companion's configuration: a vehicle file (``companion.vehicle``) over the tuning every vehicle shares.
 
-    ``sensors`` layers ``sensors_<profile>.toml`` underneath: what the companion assumes about the noise of the
-    autopilot it is connected to (the companion's belief, not the SITL's setting); values the named
-    configuration sets itself win, and its ``[sensors.<profile>.*]`` tables (settings of this vehicle for one
-    profile, e.g. a filter tuning that only suits exact telemetry) win over both.
+    Layers, each over the one before: the dataclasses' defaults; ``sensors_<profile>.toml``, what the companion
+    assumes of the streams' noise (``sensors``, else the vehicle's own profile); the tuning file ``tuning``
+    (``companion/configs`` name or TOML path; it may not declare a vehicle); the vehicle's declared model and its
+    uncertainty; then ``overrides`` (tables as in the files, for experiments).
     """
-
-    data, where = read_toml(CONFIG_PACKAGE, name_or_path, "companion config")
-    per_profile = data.pop("sensors", {})
-    if not isinstance(per_profile, dict) or not all(isinstance(v, dict) for v in per_profile.values()):
-        raise ScenarioError(f"{where}: [sensors] must hold one table per sensor profile, e.g. [sensors.ideal.kalman]")
-    for profile, tables in per_profile.items():  # every profile's tables checked, not only the one in use
-        read_toml(CONFIG_PACKAGE, f"sensors_{profile}", "sensor assumption")
-        build_dataclass(CompanionConfig, merge_tables(data, tables), f"{where} [sensors.{profile}]")
-    if sensors:  # the sensor profile's assumptions first: a named configuration may override them
-        data = merge_tables(read_toml(CONFIG_PACKAGE, f"sensors_{sensors}", "sensor assumption")[0], data)
-        data = merge_tables(data, per_profile.get(sensors, {}))
+    veh, where = load_vehicle(vehicle)
+    build_dataclass(NominalModel, veh.model, f"{where} [model]")
+    profile = sensors or veh.sensors
+    data, _ = read_toml(CONFIG_PACKAGE, f"sensors_{profile}", "sensor assumption")
+    if tuning:
+        tuned, twhere = read_toml(CONFIG_PACKAGE, tuning, "companion tuning")
+        vehicle_keys = sorted({"name", "model", "sensors"} & set(tuned))
+        if vehicle_keys:
+            raise ScenarioError(f"{twhere}: {', '.join(vehicle_keys)} belong(s) in a vehicle file, not in tuning")
+        build_dataclass(CompanionConfig, tuned, twhere)
+        data = merge_tables(data, tuned)
+    declared = {
+        "name": veh.name,
+        "sensors": profile,
+        "model": veh.model,
+        "identify": {
+            "mass_rel_std": veh.uncertainty.payload_mass_rel,
+            "stiffness_rel_std": veh.uncertainty.stiffness_rel,
+        },
+    }
+    data = merge_tables(data, declared)
     if overrides:
         data = merge_tables(data, overrides)
     return build_dataclass(CompanionConfig, data, where)

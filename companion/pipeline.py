@@ -42,7 +42,7 @@ def make_law(kind: str, cfg: CompanionConfig, reference: ReferenceFn) -> Law:
     if kind == "paper":
         return PaperLaw(cfg.model, cfg.law)
     if kind == "improved":
-        return ImprovedLaw(cfg.model, cfg.law, reference)
+        return ImprovedLaw(cfg.model, cfg.law, reference, cfg.kalman.pos_std_m)
     raise ValueError(f"unknown attenuation law {kind!r}; choose from {', '.join(LAWS)}")
 
 

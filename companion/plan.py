@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, replace
-from importlib import resources
-from pathlib import Path
 
 from companion.failsafe import FailsafeParams
 from companion.flightlog import PreviousRun, StartRecord
@@ -38,8 +36,12 @@ class DaemonOptions:
     mission: str = "five_stage.waypoints"
     attenuation: str = "improved"
     estimator: str | None = None
-    config: str = "default"
-    sensors: str | None = "ideal"
+    vehicle: str | None = None
+    """The vehicle file (``companion/vehicles`` name or TOML path); required."""
+    tuning: str | None = None
+    """A tuning file over the shipped one (``companion/configs`` name or TOML path)."""
+    sensors: str | None = None
+    """The sensor profile assumed of the streams (default: the vehicle's)."""
     rate_hz: float | None = None
     model_mass_scale: float = 1.0
     model_stiffness_scale: float = 1.0
@@ -54,12 +56,6 @@ class DaemonOptions:
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     resume: bool = False
     """Fly the mission even though the continued log's flight was interrupted and the vehicle has landed since."""
-
-
-def config_for_scenario(scenario: str) -> str:
-    """The companion config named like a scenario (``case1``), else ``default`` (as ``mission simulate``)."""
-    name = Path(scenario).name.removesuffix(".toml")
-    return name if resources.files("companion.configs").joinpath(f"{name}.toml").is_file() else "default"
 
 
 @dataclass(frozen=True)
@@ -95,7 +91,7 @@ def build_plan(opts: DaemonOptions) -> FlightPlan:
     """Load and check the mission and the companion config (raises MissionError / ScenarioError / ValueError)."""
     mission = load_mission(opts.mission)
     ref = mission.to_trajectory()
-    cfg = load_config(opts.config, sensors=opts.sensors)
+    cfg = load_config(opts.vehicle, sensors=opts.sensors, tuning=opts.tuning)
     if opts.model_mass_scale != 1.0 or opts.model_stiffness_scale != 1.0:
         cfg = replace(cfg, model=cfg.model.scaled(opts.model_mass_scale, opts.model_stiffness_scale))
     make_law(opts.attenuation, cfg, ref)  # an unknown law fails now
@@ -103,7 +99,7 @@ def build_plan(opts: DaemonOptions) -> FlightPlan:
     if not isinstance(seg, MinJerkLine) or seg.end_pos_m[2] <= seg.start_pos_m[2]:
         raise ValueError(f"{mission.source}: the trajectory does not start with a take-off climb")
     land = mission.land_time_s()
-    rate = opts.rate_hz or DEFAULT_RATE_HZ.get(opts.sensors or "", FALLBACK_RATE_HZ)
+    rate = opts.rate_hz or DEFAULT_RATE_HZ.get(cfg.sensors, FALLBACK_RATE_HZ)
     if not (math.isfinite(rate) and rate > 0.0):
         raise ValueError(f"telemetry rate must be > 0 Hz, got {rate}")
     return FlightPlan(
@@ -122,7 +118,8 @@ def start_record(opts: DaemonOptions, plan: FlightPlan, estimator: str, previous
     """The log's ``start`` record: what this run flies (``estimator``: the pipeline's) and the run it continues."""
     return StartRecord(
         mission=plan.mission.name, source=plan.mission.source, attenuation=opts.attenuation, estimator=estimator,
-        config=plan.config.name, sensors=opts.sensors, endpoint=opts.endpoint, rate_hz=plan.rate_hz,
+        vehicle=plan.config.name, tuning=opts.tuning, sensors=plan.config.sensors, endpoint=opts.endpoint,
+        rate_hz=plan.rate_hz,
         land_time_s=plan.land_time_s, handover_s=plan.handover_s, takeoff_alt_m=plan.takeoff_alt_m,
         climb_speed_m_s=plan.climb_speed_m_s, model=asdict(plan.config.model), failsafe=asdict(opts.failsafe),
         stages=plan.reference.stage_names, continues=asdict(previous) if previous else None,

@@ -18,12 +18,13 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from companion.model import load_config
 from companion.pipeline import ESTIMATORS, LAWS
 from flightcore.missionfile import MissionError, load_mission
 from labtools.faultmodel import LinkFault, LinkFaultError, parse_spec
 from mission.campaign.cli import add_parsers as add_campaign_parsers
 from mission.report import format_table, summarize, write_json
-from mission.simulate import RunSpec, default_workers, run_many
+from mission.simulate import RunSpec, default_workers, run_many, vehicle_of
 from sitl.params import ScenarioError, load_scenario
 
 FLY_LOG_PERIOD_S = 10.0
@@ -89,6 +90,9 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed-list", type=_seed_list, default=None, metavar="3,17,40",
                    help="exactly these seeds (instead of --first-seed/--seeds)")
     p.add_argument("--sensors", choices=("ideal", "realistic"), default=None, help="sensor profile")
+    p.add_argument("--vehicle", metavar="NAME|FILE", default=None,
+                   help="the companion's vehicle file (default: the one the scenario names)")
+    p.add_argument("--tuning", metavar="NAME|FILE", default=None, help="companion tuning file over the shipped one")
     p.add_argument("--json", type=Path, default=None, help="write results here")
     p.add_argument("--plots", type=Path, default=None, help="write PNG figures into this folder")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -98,6 +102,7 @@ def cmd_simulate(a: argparse.Namespace) -> int:
     sc = load_scenario(a.scenario, sensors=a.sensors)
     mission = a.mission or sc.mission
     load_mission(mission)  # validate before spending time
+    load_config(vehicle_of(sc, a.vehicle), sc.sensors.profile, a.tuning)
     specs = [
         RunSpec(
             scenario=a.scenario,
@@ -105,7 +110,8 @@ def cmd_simulate(a: argparse.Namespace) -> int:
             seed=seed,
             mission=a.mission,
             sensors=a.sensors,
-            companion_config=a.companion_config,
+            vehicle=a.vehicle,
+            tuning=a.tuning,
             estimator=a.estimator,
             model_mass_scale=a.model_mass_scale,
             model_stiffness_scale=a.model_stiffness_scale,
@@ -203,7 +209,8 @@ def cmd_fly(a: argparse.Namespace) -> int:
             mission=a.mission,
             sensors=a.sensors,
             lockstep=a.lockstep,
-            companion_config=a.companion_config,
+            vehicle=a.vehicle,
+            tuning=a.tuning,
             estimator=a.estimator,
             model_mass_scale=a.model_mass_scale,
             model_stiffness_scale=a.model_stiffness_scale,
@@ -263,9 +270,6 @@ def main(argv: list[str] | None = None) -> int:
     sim = sub.add_parser("simulate", help="in-process closed loop over seeds and laws")
     add_common(sim)
     sim.add_argument("--workers", type=int, default=default_workers(), help="processes (default: cores)")
-    sim.add_argument(
-        "--companion-config", default=None, help="companion model config (default: per scenario)"
-    )
     sim.add_argument("--estimator", choices=ESTIMATORS, default=None, help="override the law's estimator")
     sim.add_argument("--model-mass-scale", type=float, default=1.0, help="companion's payload mass x this")
     sim.add_argument("--model-stiffness-scale", type=float, default=1.0, help="companion's stiffness x this")
@@ -279,7 +283,6 @@ def main(argv: list[str] | None = None) -> int:
     fly.add_argument("--workers", "--jobs", dest="workers", type=int, default=2,
                      help="flights at a time (each is two processes; --jobs is the old name)")
     fly.add_argument("--runs-dir", type=Path, default=None, help="run folders (default runs/fly-<timestamp>)")
-    fly.add_argument("--companion-config", default=None, help="companion model config (default: per scenario)")
     fly.add_argument("--estimator", choices=ESTIMATORS, default=None, help="override the law's estimator")
     fly.add_argument("--model-mass-scale", type=float, default=1.0, help="companion's payload mass x this")
     fly.add_argument("--model-stiffness-scale", type=float, default=1.0, help="companion's stiffness x this")

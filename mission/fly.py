@@ -36,7 +36,7 @@ from flightcore.missionfile import load_mission
 from flightcore.units import MS_PER_S
 from labtools.faultmodel import LinkFault
 from mission.flyscore import COMPANION_LOG, TRUTH_LOG, FlyError, score_run
-from mission.simulate import companion_config_name
+from mission.simulate import vehicle_of
 from sitl.params import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,7 +77,9 @@ class FlySpec:
     mission: str | None = None
     sensors: str | None = None
     lockstep: bool = True
-    companion_config: str | None = None
+    vehicle: str | None = None
+    """The companion's vehicle file (default: the one the scenario names)."""
+    tuning: str | None = None
     estimator: str | None = None
     model_mass_scale: float = 1.0
     model_stiffness_scale: float = 1.0
@@ -131,11 +133,12 @@ def relay_command(spec: FlySpec, listen_port: int, companion_port: int) -> list[
 
 def companion_command(spec: FlySpec, sc: Scenario, port: int) -> list[str]:
     mission = spec.mission or sc.mission
-    cfg = spec.companion_config or companion_config_name(spec.scenario)
     cmd = [spec.python, "-m", "companion", f"udpin:{LOOPBACK}:{port}", "--mission", mission,
-           "--attenuation", spec.law, "--companion-config", cfg, "--sensors", sc.sensors.profile,
+           "--attenuation", spec.law, "--vehicle", vehicle_of(sc, spec.vehicle), "--sensors", sc.sensors.profile,
            "--rate-hz", f"{sc.sensors.telemetry_rate_hz:g}", "--log", str(spec.run_dir / COMPANION_LOG),
            "--exit-on-link-loss", "--quiet"]
+    if spec.tuning:
+        cmd += ["--tuning", spec.tuning]
     if spec.estimator:
         cmd += ["--estimator", spec.estimator]
     if spec.takeoff_handover_m is not None:

@@ -168,7 +168,7 @@ def score_run(run_dir: Path, sc: Scenario, mission: str, law: str, seed: int, ke
         "sim_s": float(t[-1]) if len(t) else 0.0,
         "flight_s": float(truth["t_s"][-1]),
         "estimator": start.get("estimator"),
-        "companion_config": start.get("config"),
+        "vehicle": start.get("vehicle"),
         "slack_events": None,
         "run_dir": str(run_dir),
         "stages": stage_visits(t_all, pos_all, ref),

@@ -11,29 +11,30 @@ import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
-from importlib import resources
 from typing import Any
 
 import numpy as np
 
 from companion.model import load_config
 from companion.pipeline import CompanionPipeline
+from flightcore.config import ScenarioError
 from flightcore.missionfile import load_mission
 from mission.metrics import crashed_from_log, metrics_from_log
-from sitl.params import load_scenario
+from sitl.params import Scenario, load_scenario
 from sitl.sim import run
 
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One in-process flight. ``companion_config`` defaults to the scenario's name (or ``default``)."""
+    """One in-process flight. ``vehicle`` defaults to the vehicle file the scenario names."""
 
     scenario: str
     law: str
     seed: int
     mission: str | None = None
     sensors: str | None = None
-    companion_config: str | None = None
+    vehicle: str | None = None
+    tuning: str | None = None
     estimator: str | None = None
     model_mass_scale: float = 1.0
     model_stiffness_scale: float = 1.0
@@ -45,9 +46,14 @@ class RunSpec:
     """Scenario overrides (tables as in the scenario files: the true plant, gust, duration)."""
 
 
-def companion_config_name(scenario: str) -> str:
-    name = os.path.basename(scenario).removesuffix(".toml")
-    return name if resources.files("companion.configs").joinpath(f"{name}.toml").is_file() else "default"
+def vehicle_of(sc: Scenario, given: str | None) -> str:
+    """The companion's vehicle file: the one given, else the one the scenario names (neither: an error)."""
+    if given:
+        return given
+    if not sc.vehicle:
+        raise ScenarioError(f"scenario {sc.name!r} names no vehicle file (`vehicle = ...`) and none was given "
+                            "(--vehicle)")
+    return sc.vehicle
 
 
 def run_one(spec: RunSpec, link: Callable[[CompanionPipeline], Any] | None = None) -> dict[str, Any]:
@@ -58,8 +64,7 @@ def run_one(spec: RunSpec, link: Callable[[CompanionPipeline], Any] | None = Non
     sc = load_scenario(spec.scenario, sensors=spec.sensors, overrides=spec.scenario_overrides or None)
     mission = load_mission(spec.mission or sc.mission)
     ref = mission.to_trajectory()
-    cfg_name = spec.companion_config or companion_config_name(spec.scenario)
-    cfg = load_config(cfg_name, sensors=sc.sensors.profile, overrides=spec.overrides or None)
+    cfg = load_config(vehicle_of(sc, spec.vehicle), sc.sensors.profile, spec.tuning, spec.overrides or None)
     if spec.model_mass_scale != 1.0 or spec.model_stiffness_scale != 1.0:
         cfg = replace(cfg, model=cfg.model.scaled(spec.model_mass_scale, spec.model_stiffness_scale))
     comp = CompanionPipeline(cfg, ref, spec.law, spec.estimator, initial_zp_offset_m=spec.initial_zp_offset_m)
@@ -72,7 +77,7 @@ def run_one(spec: RunSpec, link: Callable[[CompanionPipeline], Any] | None = Non
         "sim_s": log.meta["sim_s"],
         "wall_s": time.perf_counter() - wall0,
         "estimator": comp.estimator_kind,
-        "companion_config": cfg_name,
+        "vehicle": cfg.name,
         "slack_events": int(log.meta["slack_events"]),
         "crashed": crashed_from_log(log),
     }

@@ -10,6 +10,7 @@ import dataclasses
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from flightcore.config import ScenarioError, build_dataclass, check_ranges, merge_tables, read_toml
@@ -239,6 +240,9 @@ class Scenario:
     duration_s: float = 100.0
     mission: str = "five_stage.waypoints"
     """Mission file in the ``mission`` package (or a path) that gives the reference."""
+    vehicle: str = ""
+    """The companion's vehicle file for this vehicle (a ``companion/vehicles`` name, or a TOML path; relative to
+    the scenario file): what its user declares of it. The SITL never reads it; the runners hand it on."""
     initial_yaw_rad: float = 0.5
     log_rate_hz: float = 250.0
     plant: PlantParams = field(default_factory=PlantParams)
@@ -278,6 +282,9 @@ def load_scenario(
         data = merge_tables(data, overrides)
     profile_name = sensors or data.pop("sensor_profile", "ideal")
     data.pop("sensor_profile", None)
+    vehicle = data.get("vehicle")
+    if isinstance(vehicle, str) and vehicle.endswith(".toml") and Path(where).is_file():
+        data["vehicle"] = str((Path(where).parent / vehicle).resolve())  # relative to the file that names it
     prof = dataclasses.asdict(sensor_profile(profile_name))
     data["sensors"] = merge_tables(prof, data.get("sensors", {}))
     data["sensors"]["profile"] = profile_name

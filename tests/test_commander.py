@@ -118,7 +118,7 @@ class Procs:
         mission = self.tmp / "short.waypoints"
         mission.write_text(MISSION.format(hold=hold_s))
         return self.start("companion", "companion", f"udpin:127.0.0.1:{port}", "--mission", str(mission),
-                          "--log", str(self.log), "--quiet", *extra)
+                          "--vehicle", "paper_case1", "--log", str(self.log), "--quiet", *extra)
 
     def records(self) -> list[dict[str, Any]]:
         data = self.log.read_bytes() if self.log.exists() else b""

@@ -29,8 +29,9 @@ from companion.failsafe import DivergenceMonitor, FailsafeParams, LinkWatch, pos
 from companion.flight_state import EXIT_LINK_LOST, EXIT_OK, EXIT_TAKEN_OVER, EXIT_USAGE
 from companion.mavlink_io import mavlink
 from companion.model import NominalModel
-from companion.plan import config_for_scenario
+from companion.plan import DaemonOptions, build_plan
 from companion.plan import handover_time as _handover_time
+from flightcore.config import ScenarioError
 from flightcore.frames import ned_to_world
 from flightcore.missionfile import load_mission
 from flightcore.records import Target
@@ -176,14 +177,14 @@ def test_link_watch_ages_heartbeats_in_wall_and_autopilot_time() -> None:
     assert w.heartbeat_age_frame_s() == 0.0 and w.heartbeat_age_s(131.5) == pytest.approx(0.5)
 
 
-def test_handover_height_and_config_lookup() -> None:
+def test_handover_height_and_explicit_vehicle() -> None:
     ref = load_mission("five_stage.waypoints").to_trajectory()
     t = _handover_time(ref, 0.1)
     assert ref.sample(t).pos[2] == pytest.approx(0.1, abs=1e-6) and 1.0 < t < 2.0
     assert _handover_time(ref, 0.0) == 0.0
-    assert config_for_scenario("case1") == "case1"
-    assert config_for_scenario("sitl/scenarios/case2.toml") == "case2"
-    assert config_for_scenario("nonesuch") == "default"
+    assert build_plan(DaemonOptions(vehicle="paper_case2")).config.model.payload_mass_kg == pytest.approx(0.275)
+    with pytest.raises(ScenarioError, match="no vehicle given"):
+        build_plan(DaemonOptions())  # never a silent default vehicle
 
 
 # ------------------------------------------------------------------ real processes
@@ -211,7 +212,8 @@ class Procs:
     def companion(self, port: int, mission: Path, *extra: str) -> subprocess.Popen:
         return self.start(
             "companion", "companion", f"udpin:127.0.0.1:{port}", "--mission", str(mission),
-            "--log", str(self.tmp / "companion.jsonl"), "--quiet", "--exit-on-link-loss", *extra,
+            "--vehicle", "paper_case1", "--log", str(self.tmp / "companion.jsonl"), "--quiet", "--exit-on-link-loss",
+            *extra,
         )  # fmt: skip
 
     def close(self) -> None:

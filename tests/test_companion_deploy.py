@@ -47,7 +47,7 @@ def test_deployed_companion_has_no_simulator_and_flies(tmp_path: Path) -> None:
     target.mkdir()
     how = _install(target)
     assert sorted(p.name for p in target.iterdir() if (p / "__init__.py").is_file()) == ["companion", "flightcore"], how
-    assert (target / "companion" / "configs" / "case1.toml").is_file()
+    assert (target / "companion" / "vehicles" / "paper_case1.toml").is_file()
     assert (target / "flightcore" / "missions" / "five_stage.waypoints").is_file()
 
     probe = ("import companion, flightcore, importlib.util as u; "
@@ -69,7 +69,7 @@ def test_deployed_companion_has_no_simulator_and_flies(tmp_path: Path) -> None:
     run = "import runpy; runpy.run_module('companion', run_name='__main__', alter_sys=True)"
     try:
         comp = subprocess.run(
-            _deployed(target, run, f"udpin:127.0.0.1:{port}", "--mission", str(mission), "--scenario-hint", "case1",
+            _deployed(target, run, f"udpin:127.0.0.1:{port}", "--mission", str(mission), "--vehicle", "paper_case1",
                       "--log", str(log), "--quiet", "--exit-on-link-loss"),
             cwd=tmp_path, env=child_env(), capture_output=True, text=True, timeout=FLIGHT_TIMEOUT_S,
         )  # fmt: skip

@@ -38,7 +38,7 @@ def case1_runs():
     """One case-1 flight (ideal sensors) per estimator with the improved law, shared by several tests."""
     sc = load_scenario("case1")
     ref = load_mission(sc.mission).to_trajectory()
-    cfg = load_config("case1", sensors="ideal")
+    cfg = load_config("paper_case1", sensors="ideal")
     logs = {}
     for est in ("kalman", "observer"):
         logs[est] = run(sc, ref, seed=1, companion=CompanionPipeline(cfg, ref, "off", est))
@@ -60,9 +60,9 @@ def test_two_filters_hand_over_in_and_out_of_the_gust(case1_runs) -> None:
 
 
 def test_one_filter_without_a_calm_intensity() -> None:
-    cfg = load_config("case1", sensors="ideal")
+    cfg = load_config("paper_case1", sensors="ideal")
     assert PayloadKalman(cfg.model, cfg.kalman).bank.size == 2
-    single = PayloadKalman(cfg.model, load_config("case1", sensors="realistic").kalman)
+    single = PayloadKalman(cfg.model, load_config("paper_case1", sensors="realistic").kalman)
     assert single.bank.size == 1 and single.gust_weight == 1.0
 
 
@@ -75,7 +75,7 @@ def test_paper_observer_is_exact_outside_the_gust_and_biased_inside(case1_runs) 
 
 
 def test_observer_gain_places_well_damped_poles() -> None:
-    cfg = load_config("case1")
+    cfg = load_config("paper_case1")
     obs = ReducedOrderObserver(cfg.model, cfg.observer)
     assert np.all(obs.poles.real < -5.0)
     zeta = -obs.poles.real / np.abs(obs.poles)
@@ -92,7 +92,7 @@ def test_converges_from_a_wrong_initial_estimate(kind: str, settled_s: float) ->
     sc = load_scenario("case1")
     sc = dataclasses.replace(sc, gust=dataclasses.replace(sc.gust, enabled=False))
     ref = load_mission(sc.mission).to_trajectory()
-    cfg = load_config("case1", sensors="ideal")
+    cfg = load_config("paper_case1", sensors="ideal")
     pipe = CompanionPipeline(cfg, ref, "off", kind, initial_zp_offset_m=0.15)
     log = run(sc, ref, seed=1, companion=pipe, duration_s=settled_s + 4.0)
     e = np.abs(log["diag_zp_hat_m"] - log["frame_zp"])
@@ -111,7 +111,7 @@ def test_kalman_beats_observer_with_realistic_sensors() -> None:
 
 
 def test_kalman_handles_out_of_order_and_missing_samples() -> None:
-    cfg = load_config("case1", sensors="ideal")
+    cfg = load_config("paper_case1", sensors="ideal")
     kf = PayloadKalman(cfg.model, cfg.kalman)
     from flightcore.records import Telemetry
 
@@ -138,7 +138,7 @@ def test_kalman_restarts_on_a_jump_in_time() -> None:
 
     from flightcore.records import Telemetry
 
-    cfg = load_config("case1", sensors="ideal")
+    cfg = load_config("paper_case1", sensors="ideal")
     kf = PayloadKalman(cfg.model, cfg.kalman)
     m, g = cfg.model, cfg.model.g_m_s2
     base = dict(
@@ -156,7 +156,7 @@ def test_kalman_restarts_on_a_jump_in_time() -> None:
 
 
 def test_paper_law_as_written() -> None:
-    cfg = load_config("case1")
+    cfg = load_config("paper_case1")
     law = PaperLaw(cfg.model, cfg.law)
     from companion.estimators import Estimate
 
@@ -189,7 +189,8 @@ def test_improved_beats_off_on_iae_dyn(name: str) -> None:
 
 def test_case2_realistic_holds_the_uav_through_an_updraft_stronger_than_its_weight() -> None:
     """Case 2's seed 0 updraft outweighs the vehicle; with noisy telemetry only the companion's own light height
-    loop (case2.toml [sensors.realistic.law]) keeps the UAV, and with it the payload, near the path."""
+    loop keeps the UAV, and with it the payload, near the path. The loop is scheduled on the UAV's height error
+    against its position noise (``track_snr``), not set per vehicle or gust: without it 0.86 of off."""
     off = run_one(RunSpec("case2", "off", 0, sensors="realistic"))
     imp = run_one(RunSpec("case2", "improved", 0, sensors="realistic"))
     assert imp["iae_dyn_m_s"] < 0.4 * off["iae_dyn_m_s"]  # 0.86 without the loop
@@ -227,7 +228,7 @@ def test_non_finite_samples_are_skipped_not_ingested(kind: str) -> None:
     """A garbage frame (inf attitude, NaN acceleration) gives no estimate and leaves the filter as it was."""
     from flightcore.records import Telemetry
 
-    cfg = load_config("case1", sensors="ideal")
+    cfg = load_config("paper_case1", sensors="ideal")
     est_obj = (
         PayloadKalman(cfg.model, cfg.kalman) if kind == "kalman" else ReducedOrderObserver(cfg.model, cfg.observer)
     )
@@ -254,7 +255,7 @@ def test_noise_gate_closes_in_calm_air_and_opens_in_a_gust() -> None:
     closes again over its release time; without a gate it is always 1."""
     from companion.laws import ImprovedLaw
 
-    cfg = load_config("case1", sensors="realistic")
+    cfg = load_config("paper_case1", sensors="realistic")
     p = cfg.law
     law = ImprovedLaw(cfg.model, p, load_mission("five_stage.waypoints").to_trajectory())
     dt = 0.02
@@ -263,5 +264,5 @@ def test_noise_gate_closes_in_calm_air_and_opens_in_a_gust() -> None:
     assert law.gate(5.0, dt) > 0.9
     after = [law.gate(0.0, dt) for _ in range(round(5 * p.gate_release_s / dt))]
     assert after[0] > 0.9 and after[-1] < 0.01
-    ungated = ImprovedLaw(cfg.model, load_config("case1", sensors="ideal").law, law.reference)
+    ungated = ImprovedLaw(cfg.model, load_config("paper_case1", sensors="ideal").law, law.reference)
     assert ungated.gate(0.0, dt) == 1.0

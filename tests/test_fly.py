@@ -57,7 +57,7 @@ def test_fly_json_has_the_simulate_shape(flown: dict[str, Any]) -> None:
     assert {"scenario", "mission", "transport", "sensors", "runs", "summary"} <= set(doc)
     assert doc["transport"] == "mavlink-lockstep" and doc["scenario"] == SCENARIO and doc["sensors"] == "ideal"
     for r in doc["runs"]:
-        assert {"attenuation", "seed", "sim_s", "wall_s", "estimator", "companion_config", *METRIC_KEYS} <= set(r)
+        assert {"attenuation", "seed", "sim_s", "wall_s", "estimator", "vehicle", *METRIC_KEYS} <= set(r)
         assert r["seed"] == SEED and r["bad_datagrams"] == 0 and r["diverged"] is None and r["crashed"] is False
     assert set(doc["summary"]) == set(LAWS) and "reduction" in doc["summary"]["improved"]
     assert "IAE_dyn" in flown["stdout"] and "mavlink-lockstep" in flown["stdout"]

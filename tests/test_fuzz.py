@@ -285,7 +285,7 @@ class Companion:
         return n
 
 
-_OPTS = DaemonOptions(config="case1", quiet=True)
+_OPTS = DaemonOptions(vehicle="paper_case1", quiet=True)
 _PLAN = replace(build_plan(_OPTS), land_time_s=math.inf)  # the mission never ends while we fuzz it
 
 

@@ -9,6 +9,8 @@ import sys
 import pytest
 
 from companion.model import load_config
+from companion.vehicle import shipped_vehicles
+from mission.simulate import RunSpec, run_one
 from sitl.params import ScenarioError, load_scenario
 
 
@@ -37,30 +39,59 @@ def test_unknown_key_and_wrong_type_are_named(tmp_path) -> None:
         load_scenario("nope")
 
 
-def test_companion_config_is_its_own_and_layers_sensor_assumptions() -> None:
-    ideal, real = load_config("case1", sensors="ideal"), load_config("case1", sensors="realistic")
+def test_companion_config_is_a_vehicle_file_over_the_shared_tuning() -> None:
+    ideal, real = load_config("paper_case1", sensors="ideal"), load_config("paper_case1", sensors="realistic")
     assert ideal.kalman.pos_std_m < real.kalman.pos_std_m
-    assert load_config("case2").model.payload_mass_kg == pytest.approx(0.275)
-    assert load_config("case1_fast", sensors="ideal").kalman.gust_force_psd > ideal.kalman.gust_force_psd
+    assert load_config("paper_case1") == ideal  # the vehicle file's own profile
+    two = load_config("paper_case2")
+    assert two.model.payload_mass_kg == pytest.approx(0.275) and two.name == "paper_case2"
+    assert (two.kalman, two.law) == (ideal.kalman, ideal.law)  # nothing tuned per vehicle, let alone per gust
+    assert load_config("paper_case1", tuning="fast_gust_state").kalman.gust_force_psd > ideal.kalman.gust_force_psd
+    assert sorted(shipped_vehicles()) == ["paper_case1", "paper_case2"]
 
 
-def test_companion_config_per_sensor_profile_tables(tmp_path) -> None:
-    cfg = tmp_path / "veh.toml"
-    cfg.write_text(
-        'extends = "case1"\n[kalman]\ngust_force_psd = 100.0\n'
-        "[sensors.ideal.kalman]\ngust_force_psd = 700.0\n[sensors.realistic.law]\ndamping_ratio = 0.1\n"
-    )
-    ideal, real, bare = (load_config(str(cfg), sensors=s) for s in ("ideal", "realistic", None))
-    assert ideal.kalman.gust_force_psd == 700.0  # the profile's own table wins over the vehicle's [kalman]
-    assert ideal.law.damping_ratio == load_config("case1", sensors="ideal").law.damping_ratio
-    assert real.kalman.gust_force_psd == 100.0 and real.law.damping_ratio == 0.1
-    assert bare.kalman.gust_force_psd == 100.0
-    cfg.write_text('extends = "case1"\n[sensors.ideal.kalman]\ngust_psd = 1.0\n')
-    with pytest.raises(ScenarioError, match=r"sensors\.ideal.*unknown key\(s\) gust_psd"):
-        load_config(str(cfg), sensors="realistic")  # a typo in an unused profile's table is still an error
-    cfg.write_text('extends = "case1"\n[sensors.exact.kalman]\ngust_force_psd = 1.0\n')
-    with pytest.raises(ScenarioError, match="no sensor assumption named 'sensors_exact'"):
-        load_config(str(cfg))
+def test_vehicle_is_explicit_and_holds_only_the_vehicle(tmp_path) -> None:
+    with pytest.raises(ScenarioError, match="no vehicle given.*shipped: paper_case1, paper_case2"):
+        load_config(None)
+    with pytest.raises(ScenarioError, match="no vehicle named 'case1'"):
+        load_config("case1")
+    veh = tmp_path / "veh.toml"
+    veh.write_text('name = "mine"\n[model]\npayload_mass_kg = 0.5\n[uncertainty]\nstiffness_rel = 0.3\n')
+    mine = load_config(str(veh))
+    assert mine.model.payload_mass_kg == 0.5 and mine.identify.stiffness_rel_std == 0.3
+    veh.write_text('name = "mine"\n[model]\npayload_mass_kg = 0.5\n[kalman]\ngust_force_psd = 1.0\n')
+    with pytest.raises(ScenarioError, match=r"veh\.toml: unknown key\(s\) kalman"):
+        load_config(str(veh))  # filter tuning is not a property of the vehicle
+    veh.write_text('name = "mine"\n[model]\npayload_mas_kg = 0.5\n')
+    with pytest.raises(ScenarioError, match=r"veh\.toml \[model\]: unknown key\(s\) payload_mas_kg"):
+        load_config(str(veh))
+    veh.write_text('name = "mine"\n')
+    with pytest.raises(ScenarioError, match="veh.toml: a vehicle needs its \\[model\\] table"):
+        load_config(str(veh))
+    tune = tmp_path / "tune.toml"
+    tune.write_text("[model]\npayload_mass_kg = 0.3\n")
+    with pytest.raises(ScenarioError, match="tune.toml: model belong.* in a vehicle file"):
+        load_config("paper_case1", tuning=str(tune))
+    tune.write_text("[kalman]\ngust_psd = 1.0\n")
+    with pytest.raises(ScenarioError, match=r"tune\.toml.*unknown key\(s\) gust_psd"):
+        load_config("paper_case1", tuning=str(tune))
+
+
+def test_scenario_by_path_uses_the_vehicle_it_names(tmp_path) -> None:
+    """A scenario given as a path flies the vehicle it names (relative to itself), never case 1's by default."""
+    (tmp_path / "heavy.toml").write_text('name = "heavy"\n[model]\npayload_mass_kg = 0.6\n')
+    sc = tmp_path / "mine.toml"
+    sc.write_text('extends = "case1"\nname = "mine"\nvehicle = "heavy.toml"\nduration_s = 3.0\n')
+    assert load_scenario(str(sc)).vehicle == str(tmp_path / "heavy.toml")
+    rec = run_one(RunSpec(scenario=str(sc), law="improved", seed=0))
+    assert rec["vehicle"] == "heavy"
+    assert run_one(RunSpec(scenario="case2", law="off", seed=0, scenario_overrides={"duration_s": 3.0}))[
+        "vehicle"] == "paper_case2"
+    sc.write_text('extends = "case1"\nname = "mine"\nvehicle = ""\nduration_s = 3.0\n')
+    with pytest.raises(ScenarioError, match="scenario 'mine' names no vehicle file"):
+        run_one(RunSpec(scenario=str(sc), law="improved", seed=0))
+    rec = run_one(RunSpec(scenario=str(sc), law="improved", seed=0, vehicle="paper_case2"))
+    assert rec["vehicle"] == "paper_case2"
 
 
 BAD_VALUES = [

@@ -143,7 +143,8 @@ class Procs:
     def companion(self, port: int, *extra: str) -> subprocess.Popen:
         return self._start("companion", [
             sys.executable, "-c", RUNNER, f"udpin:127.0.0.1:{port}", "--mission", str(self.mission),
-            "--log", str(self.log), "--quiet", "--heartbeat-timeout-s", repr(HEARTBEAT_TIMEOUT_S), *extra,
+            "--vehicle", "paper_case1", "--log", str(self.log), "--quiet",
+            "--heartbeat-timeout-s", repr(HEARTBEAT_TIMEOUT_S), *extra,
         ])  # fmt: skip
 
     def close(self) -> None:

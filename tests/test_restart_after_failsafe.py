@@ -53,7 +53,8 @@ class Procs:
 
     def companion(self, port: int, *extra: str) -> subprocess.Popen:
         return self.start("companion", "companion", f"udpin:127.0.0.1:{port}", "--mission", str(self.mission),
-                          "--log", str(self.log), "--quiet", "--autopilot-land-s", repr(LAND_AFTER_S), *extra)
+                          "--vehicle", "paper_case1", "--log", str(self.log), "--quiet", "--autopilot-land-s",
+                          repr(LAND_AFTER_S), *extra)
 
     def records(self, live: bool = False) -> list[dict[str, Any]]:
         """The log's records; ``live`` while the companion writes (a line being written is not read yet)."""

@@ -288,7 +288,7 @@ def test_companion_with_the_key_flies_the_sitl_with_the_key(tmp_path: Path) -> N
     truth = tmp_path / "truth.csv"
     procs = [
         _start(tmp_path, "companion", "companion", f"udpin:127.0.0.1:{port}", "--mission", str(mission), "--quiet",
-               "--exit-on-link-loss", "--signing-key", str(key)),
+               "--vehicle", "paper_case1", "--exit-on-link-loss", "--signing-key", str(key)),
         _start(tmp_path, "sitl", "sitl", "--lockstep", "--out", f"udpout:127.0.0.1:{port}", "--listen",
                f"udpin:127.0.0.1:{listen}", "--truth-log", str(truth), "--signing-key", str(key)),
     ]  # fmt: skip
@@ -322,7 +322,7 @@ def test_companion_with_a_key_ignores_unsigned_telemetry(tmp_path: Path) -> None
     port = free_udp_port()
     sitl = _start(tmp_path, "sitl", "sitl", "--speedup", "5", "--out", f"udpout:127.0.0.1:{port}")
     comp = _start(tmp_path, "companion", "companion", f"udpin:127.0.0.1:{port}", "--signing-key",
-                  str(_key_file(tmp_path)))  # fmt: skip
+                  str(_key_file(tmp_path)), "--vehicle", "paper_case1")  # fmt: skip
     try:
         _wait_output(tmp_path / "companion.out", "waiting for an autopilot", comp)
         time.sleep(1.5)  # 7.5 s of an unsigned autopilot's heartbeats: never taken for the autopilot

@@ -144,8 +144,8 @@ def _companion(tmp: Path, port: int, key: Path, *extra: str) -> subprocess.Popen
     mission = tmp / "short.waypoints"
     mission.write_text(SHORT_MISSION)
     return _start(tmp, "companion", "companion", f"udpin:127.0.0.1:{port}", "--mission", str(mission),
-                  "--signing-key", str(key), "--signing-state", str(tmp / "companion.state"), "--log",
-                  str(tmp / "companion.jsonl"), *extra)  # fmt: skip
+                  "--vehicle", "paper_case1", "--signing-key", str(key), "--signing-state",
+                  str(tmp / "companion.state"), "--log", str(tmp / "companion.jsonl"), *extra)  # fmt: skip
 
 
 def test_keyless_relay_is_never_the_companions_autopilot_at_start(tmp_path: Path) -> None:

@@ -81,7 +81,7 @@ def test_repeated_or_out_of_order_frames_change_nothing() -> None:
 
 
 def test_faded_target_is_the_reference_at_zero_and_the_law_at_one() -> None:
-    cfg = load_config("case1", sensors="ideal")
+    cfg = load_config("paper_case1", sensors="ideal")
     ref = load_mission("five_stage.waypoints").to_trajectory()
     pipe = CompanionPipeline(cfg, ref, "improved")
     tel = Telemetry(t_s=40.0, pos_m=(0.0, 0.0, 10.0), pos_t_s=40.0, vel_m_s=(0.0, 0.0, 0.3), vel_t_s=40.0,
@@ -105,7 +105,8 @@ def test_a_starved_companion_fades_its_correction(tmp_path: Path) -> None:
     port = free_udp_port()
     with open(tmp_path / "sitl.out", "w") as so, open(tmp_path / "comp.out", "w") as co:
         comp = subprocess.Popen([sys.executable, "-m", "companion", f"udpin:127.0.0.1:{port}", "--mission",
-                                 str(mission), "--log", str(log), "--quiet", "--attenuation", "improved"],
+                                 str(mission), "--vehicle", "paper_case1", "--log", str(log), "--quiet",
+                                 "--attenuation", "improved"],
                                 cwd=ROOT, env=child_env(), stdout=co, stderr=subprocess.STDOUT)
         sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--out", f"udpout:127.0.0.1:{port}"], cwd=ROOT,
                                 env=child_env(), stdout=so, stderr=subprocess.STDOUT)

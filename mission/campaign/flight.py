@@ -183,7 +183,7 @@ def run_spec(flight: Flight) -> RunSpec:
     }
     return RunSpec(
         scenario=flight.scenario, law=flight.law, seed=flight.seed, mission=f("mission"), sensors=f("sensors"),
-        companion_config=f("companion_config"), overrides={"model": declared}, scenario_overrides=overrides,
+        vehicle=f("vehicle"), tuning=f("tuning"), overrides={"model": declared}, scenario_overrides=overrides,
     )
 
 

@@ -54,7 +54,8 @@ FACTOR_KINDS: dict[str, type] = {
     "link_latency_ms": float,
     "link_jitter_ms": float,
     "mission": str,
-    "companion_config": str,
+    "vehicle": str,
+    "tuning": str,
 }
 """Every factor a campaign can vary, and its type (see ``flight.Flight`` for what each one sets)."""
 CAMPAIGN_KEYS = frozenset(
