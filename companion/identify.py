@@ -69,8 +69,10 @@ def _svf(lam: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
 # the identifier's numeric state, one float array (``_step``)
 F0, A0, PREV_N, PREV_A, R2, Y2, SXX, SXY, SINCE, CLEAN, N_MEAN, A_MEAN, INFO, ETA, THETA, MASS_S, SAMPLES, REJECTED = (
     0, 4, *range(8, 24))
-FLOOR = 24
-N_STATE = 25
+FLOOR, RATE2, RATE_FLOOR, QUIET = 24, 25, 26, 27
+WARM_WINDOWS = 3.0
+"""The noise floors start this many quiet windows after the filters' settling (their averages start at 0)."""
+N_STATE = 28
 
 
 @njit(cache=True)
@@ -80,7 +82,7 @@ def _step(st, phi, gam, n_force, a_g, dt, prior, k):  # noqa: ANN001, ANN202, PL
     ``k`` = (gate_window_s, gate_rel_residual, min_residual, settle_s, gate_hold_s, mass_window_s, forget_s,
     declared mass). Returns whether the sample was used."""
     (gate_window, gate_rel, min_res, settle, hold, mass_window, forget_s, m_decl, c_over_m, w2_lo, w2_hi,
-     floor_rise_s, floor_mult) = k
+     floor_rise_s, floor_mult, quiet_window) = k
     # both filters see the mean of the interval's end samples (a trapezoidal hold): the equation then holds
     # on the filtered signals to about 1 % in free ringing, against 25 % with a zero-order hold
     n_mid = 0.5 * (n_force + st[PREV_N])
@@ -106,10 +108,21 @@ def _step(st, phi, gam, n_force, a_g, dt, prior, k):  # noqa: ANN001, ANN202, PL
     st[R2] = max(st[Y2] - st[SXY] * local_w2, 0.0)
     # the noise floor: the lowest residual lately (it rises slowly, falls at once), so that noisy telemetry is
     # judged against its own noise, not against the noise-free equation
-    st[FLOOR] = min(st[FLOOR] * math.exp(dt / floor_rise_s), st[R2]) if st[FLOOR] > 0.0 else st[R2]
-    clean = st[R2] <= gate_rel * gate_rel * st[Y2] + floor_mult * floor_mult * st[FLOOR] + min_res * min_res
+    # (from the level reached once the filters and averages have settled: their start at rest is no floor)
+    # a floor counts once it has seen floor_rise_s of data: until then it is only the lowest of a few samples
+    warm = st[SINCE] < settle + WARM_WINDOWS * quiet_window
+    known = 1.0 if st[SINCE] >= settle + WARM_WINDOWS * quiet_window + floor_rise_s else 0.0
+    st[FLOOR] = st[R2] if warm else min(st[FLOOR] * math.exp(dt / floor_rise_s), st[R2])
+    clean = st[R2] <= gate_rel * gate_rel * st[Y2] + known * floor_mult * floor_mult * st[FLOOR] + min_res * min_res
     st[CLEAN] = st[CLEAN] + dt if clean else 0.0
-    if st[SINCE] < settle or st[CLEAN] < hold:
+    # quiet: the pull's rate at its own noise floor (nothing rings, no gust pushes): with noisy telemetry the
+    # equation's fit is rarely clean, but the pull's mean is the payload's weight whenever all is quiet
+    aq = 1.0 - math.exp(-dt / quiet_window)
+    st[RATE2] += aq * (f[1] * f[1] - st[RATE2])
+    st[RATE_FLOOR] = st[RATE2] if warm else min(st[RATE_FLOOR] * math.exp(dt / floor_rise_s), st[RATE2])
+    quiet = known > 0.0 and st[RATE2] <= floor_mult * floor_mult * st[RATE_FLOOR] + min_res * min_res
+    st[QUIET] = st[QUIET] + dt if quiet else 0.0
+    if st[SINCE] < settle or (st[CLEAN] < hold and st[QUIET] < hold):
         st[REJECTED] += 1.0
         return False
     # the mass: sums of pull and acceleration over the used samples, forgotten over mass_window (no prior:
@@ -118,6 +131,8 @@ def _step(st, phi, gam, n_force, a_g, dt, prior, k):  # noqa: ANN001, ANN202, PL
     st[N_MEAN] = be * st[N_MEAN] + n_force * dt
     st[A_MEAN] = be * st[A_MEAN] + a_g * dt
     st[MASS_S] = be * st[MASS_S] + dt
+    if st[CLEAN] < hold:  # quiet only: nothing for the spring's fit
+        return True
     # the spring only from a local fit within the range the identification may reach (the payload on the
     # ground or a thrust at its limit fit some other "spring")
     if not w2_lo <= local_w2 <= w2_hi:
@@ -145,7 +160,7 @@ class PayloadIdentifier:
         self._prior = (i00, i00 * w2)
         self._k = (p.gate_window_s, p.gate_rel_residual, p.min_residual_n_s2, p.settle_s, p.gate_hold_s,
                    p.mass_window_s, p.forget_s, model.payload_mass_kg, c_m, w2 * p.min_ratio / p.max_ratio,
-                   w2 * p.max_ratio / p.min_ratio, p.noise_floor_rise_s, p.noise_floor_factor)
+                   w2 * p.max_ratio / p.min_ratio, p.noise_floor_rise_s, p.noise_floor_factor, p.quiet_window_s)
         st = np.zeros(N_STATE)
         st[INFO], st[ETA], st[THETA] = i00, i00 * w2, w2
         self._st = st

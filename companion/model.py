@@ -207,6 +207,9 @@ class IdentifyParams:
     of the signal (a gust breaks the equation: residual about 1.4x the signal)..."""
     gate_hold_s: float = 1.5
     """... and has for this long (a gust's onset and tail are not used either)."""
+    quiet_window_s: float = 1.0
+    """Averaging of the pull's squared rate for the quiet test: the mass is also learnt while that rate stays at
+    its own noise floor (within ``noise_floor_factor``) for ``gate_hold_s``, where the fit is not clean."""
     noise_floor_rise_s: float = 10.0
     noise_floor_factor: float = 3.0
     """A residual within this many times the lowest one lately (the telemetry's own noise) is clean too."""
@@ -218,13 +221,23 @@ class IdentifyParams:
     apply_rel_change: float = 0.05
     """The estimator and law are rebuilt when the identified mass or stiffness moves this much (relative)."""
     apply_max_rel_std: float = 0.05
-    """... and only once its relative 1-sigma is below this."""
+    """... once the mass's relative 1-sigma is below this (it is within a few seconds of calm data; a mass
+    applied earlier, in the take-off's transient, moved the estimate it was meant to correct) ...
+    """
+    apply_max_stiffness_rel_std: float = 0.15
+    """... and the stiffness's below this (the declared uncertainty: something has been learnt; with noisy
+    telemetry the take-off alone pins it to ~12 %, and 0.05 kept a declaration 30 % soft until after the gust) ..."""
+    apply_sigmas: float = 3.0
+    """... and the move is this many of its 1-sigmas: a significant move, so that one the identification is
+    unsure of, or the wandering of a converged one, is not re-applied again and again."""
 
     def __post_init__(self) -> None:
         check_ranges(self, positive=(
             "mass_rel_std", "stiffness_rel_std", "svf_rad_s", "mass_window_s", "mass_settle_s", "forget_s",
-            "max_gap_s", "gate_window_s", "gate_rel_residual", "noise_floor_rise_s", "noise_floor_factor",
-            "min_residual_n_s2", "min_ratio", "max_ratio", "apply_rel_change", "apply_max_rel_std",
+            "max_gap_s", "gate_window_s", "gate_rel_residual", "quiet_window_s", "noise_floor_rise_s",
+            "noise_floor_factor",
+            "min_residual_n_s2", "min_ratio", "max_ratio", "apply_rel_change", "apply_max_rel_std", "apply_sigmas",
+            "apply_max_stiffness_rel_std",
         ), non_negative=("settle_s", "gate_hold_s"))
         if not self.min_ratio < 1.0 < self.max_ratio:
             raise ValueError(f"need min_ratio < 1 < max_ratio, got {self.min_ratio}, {self.max_ratio}")

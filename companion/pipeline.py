@@ -90,10 +90,19 @@ class CompanionPipeline:
             return
         p = self.cfg.identify
         cur = self.estimator.model  # type: ignore[attr-defined]
-        m = idn.mass_kg if idn.mass_rel_std <= p.apply_max_rel_std else cur.payload_mass_kg
-        k = idn.stiffness_n_m if idn.stiffness_rel_std <= p.apply_max_rel_std else cur.stiffness_n_m
-        if abs(m / cur.payload_mass_kg - 1.0) >= p.apply_rel_change or abs(k / cur.stiffness_n_m - 1.0) >= (
-                p.apply_rel_change):
+
+        def moved(new: float, old: float, rel_std: float, max_rel_std: float) -> bool:
+            """A move the identification is sure of: large enough, and large against its own uncertainty."""
+            change = abs(new / old - 1.0)
+            return rel_std <= max_rel_std and change >= max(p.apply_rel_change, p.apply_sigmas * rel_std)
+
+        m_moved = moved(idn.mass_kg, cur.payload_mass_kg, idn.mass_rel_std, p.apply_max_rel_std)
+        # k = m_p w^2: the stiffness moves only once the mass it is made of is known
+        k_moved = idn.mass_rel_std <= p.apply_max_rel_std and moved(
+            idn.stiffness_n_m, cur.stiffness_n_m, idn.stiffness_rel_std, p.apply_max_stiffness_rel_std)
+        if m_moved or k_moved:
+            m = idn.mass_kg if m_moved or idn.mass_rel_std <= p.apply_rel_change else cur.payload_mass_kg
+            k = idn.stiffness_n_m if k_moved or idn.stiffness_rel_std <= p.apply_rel_change else cur.stiffness_n_m
             new = replace(cur, payload_mass_kg=m, stiffness_n_m=k)
             self.estimator.set_model(new)  # type: ignore[attr-defined]
             self.law.set_model(new)

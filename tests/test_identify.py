@@ -14,6 +14,8 @@ from mission.simulate import RunSpec, run_one
 
 TRUE_MASS_KG, TRUE_STIFFNESS_N_M = 0.44, 15.0
 """Case 1's payload (sitl/scenarios/case1.toml)."""
+MODEL_ERROR_ACC_BOUND = 1.1
+"""Issue 11: with a wrong declaration, the payload's acceleration never above 1.1x off's."""
 
 
 def _frame(t: float, thrust_n: float, accel_z: float) -> Telemetry:
@@ -73,3 +75,20 @@ def test_identification_leaves_an_exact_declaration_alone() -> None:
     """Declared exactly: the identified payload stays within the scheduling threshold, so nothing changes."""
     with_id, without = _flight(1.0, 1.0, identify=True), _flight(1.0, 1.0, identify=False)
     assert with_id["iae_dyn_m_s"] == pytest.approx(without["iae_dyn_m_s"], rel=0.05)
+
+
+def test_identification_with_noisy_telemetry_before_the_gust() -> None:
+    """Realistic sensors, case 2 declared 10 % heavy and 29 % soft (the draw that was worst on held-out seed 111):
+    the pull's mean gives the mass in calm air and the take-off's ringing the spring, so by the gust the companion
+    flies a payload within a few per cent of the true one; blind, the payload ended eleven times as shaken as off.
+    (The identifier's noise floors used to start from its filters' rest, below any real noise: the gate never
+    opened on noisy telemetry.)"""
+    spec = {"scenario": "case2", "seed": 111, "sensors": "realistic"}
+    off = run_one(RunSpec(law="off", **spec))
+    r = run_one(RunSpec(law="improved", model_mass_scale=1.098, model_stiffness_scale=0.708, keep_log=True, **spec))
+    log = r["log"]
+    at_gust = int(np.searchsorted(log["frame_t"], 30.0))
+    assert log["diag_id_mass_kg"][at_gust] == pytest.approx(0.275, rel=0.05)
+    assert log["diag_id_stiffness_n_m"][at_gust] == pytest.approx(TRUE_STIFFNESS_N_M, rel=0.10)
+    assert r["iae_dyn_m_s"] < 0.5 * off["iae_dyn_m_s"]
+    assert r["payload_acc_rms_m_s2"] < MODEL_ERROR_ACC_BOUND * off["payload_acc_rms_m_s2"]  # blind: 11x
