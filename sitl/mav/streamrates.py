@@ -32,6 +32,7 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
         mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
         mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+        mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
     ),
     mavlink.MAV_DATA_STREAM_RC_CHANNELS: (),
     mavlink.MAV_DATA_STREAM_POSITION: (
