@@ -60,7 +60,7 @@ from sitl.mav.nav import (
     stopping_point,
 )
 from sitl.mav.rtl import RtlPlan
-from sitl.mav.yaw import YAW_DONE_RAD
+from sitl.mav.yaw import YAW_DONE_RAD, condition_yaw
 
 C = mavlink
 NAV_COMMANDS = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TURNS,
@@ -124,6 +124,9 @@ class MissionRunner:
         self._queue: list[int] = []
         """Indices of the DO/condition commands still to run during ``nav``; the first may be waiting."""
         self._cond_until_s: float | None = None
+        """When the condition at the head of the queue may complete (None: it has not started)."""
+        self._yaw_final = 0.0
+        """The heading a CONDITION_YAW at the head of the queue turns to (world yaw)."""
         self._prev_dest: Vec3 | None = None
 
     # ------------------------------------------------------------------ mission state (MISSION_CURRENT)
@@ -244,12 +247,14 @@ class MissionRunner:
                 if view.state.t_s < self._cond_until_s:
                     return out
             elif cmd == C.MAV_CMD_CONDITION_YAW:
-                if self._cond_until_s is None:
-                    self._cond_until_s = view.state.t_s
-                    out.append(Yaw(p1, p2, round(p3), p4 > 0.0))
+                if self._cond_until_s is None:  # the heading to reach, as the slew will (verify_yaw)
+                    turn = 0 if p3 == 0.0 else int(math.copysign(1.0, p3))
+                    slew = condition_yaw(view.state.t_s, view.state.target_yaw_rad, p1, p2, turn, p4 > 0.0)
+                    self._cond_until_s, self._yaw_final = slew.t0_s + slew.duration_s, slew.final_rad
+                    out.append(Yaw(p1, p2, turn, p4 > 0.0))
                     return out
-                if abs(math.remainder(view.state.yaw_rad - view.state.target_yaw_rad, FULL_TURN_RAD)) > YAW_DONE_RAD \
-                        or view.state.target.yaw_rate_rad_s != 0.0:  # fmt: skip
+                off = abs(math.remainder(view.state.yaw_rad - self._yaw_final, FULL_TURN_RAD))
+                if view.state.t_s < self._cond_until_s or off > YAW_DONE_RAD:
                     return out
             elif cmd == C.MAV_CMD_DO_CHANGE_SPEED and p2 > 0.0:
                 out.append(Speed(round(p1), p2))

@@ -87,8 +87,7 @@ class Copter(Flight):
             return RESULT_FAILED
         if mode == self.mode:
             return RESULT_ACCEPTED
-        if mode == AUTO and self.armed and not self.flying and not self.nav.mission.starts_with_takeoff():
-            self.notify(SEV_CRITICAL, "Auto: Missing Takeoff Cmd")  # ArduCopter: no AUTO landed without a takeoff
+        if mode == AUTO and self.armed and not self._auto_ok():
             self.notify(SEV_WARNING, f"Flight mode change failed {mode_name(mode)}")
             return RESULT_FAILED
         self.nav.leave(self.mode)
@@ -107,6 +106,16 @@ class Copter(Flight):
             self._disarm_now("Disarming motors")
         self.nav.enter(mode)
         return RESULT_ACCEPTED
+
+    def _auto_ok(self) -> bool:
+        """ArduCopter's ``ModeAuto::init`` when armed: a mission, and on the ground one that starts with a take-off."""
+        mission = self.nav.mission
+        if mission.total == 0:
+            return False
+        if not self.flying and not mission.starts_with_takeoff():
+            self.notify(SEV_CRITICAL, "Auto: Missing Takeoff Cmd")
+            return False
+        return True
 
     def prearm_problems(self) -> list[str]:
         sc = self.params.scenario
@@ -273,5 +282,6 @@ class Copter(Flight):
             return RESULT_FAILED
         if not math.isfinite(direction):
             return RESULT_FAILED
-        self.nav.condition_yaw(angle_deg, rate_deg_s, int(direction), relative > 0.0)
+        turn = 0 if direction == 0.0 else int(math.copysign(1.0, direction))
+        self.nav.condition_yaw(angle_deg, rate_deg_s, turn, relative > 0.0)
         return RESULT_ACCEPTED

@@ -15,19 +15,21 @@ import math
 
 from flightcore.records import ZERO3, Target, Vec3
 from sitl import envelope as E
-from sitl.mav.nav import NavSpeeds
+from sitl.mav.nav import SpeedOverrides
 from sitl.mav.params import ParamState
 from sitl.state import VehicleState
 
 CM_PER_M = 100.0
+NO_OVERRIDES = SpeedOverrides()
 ACC_SMOOTH_S = 0.02
 """Time constant of the follower's acceleration feed-forward (s)."""
 
 
-def envelope_of(params: ParamState, speeds: NavSpeeds | None = None) -> E.Envelope:
+def envelope_of(params: ParamState, overrides: SpeedOverrides = NO_OVERRIDES) -> E.Envelope:
     """The envelope the parameters describe (FENCE_*, PLD_FENCE_* box, PLD_TGT_VMAX, WPNAV_ACCEL*, the tilt) with
-    the navigation ``speeds`` (default: WPNAV_SPEED, _UP, _DN) for the follower's moves to a position."""
-    nav = speeds or NavSpeeds.defaults(params.config)
+    the navigation speeds (WPNAV_SPEED, _UP, _DN, or DO_CHANGE_SPEED's ``overrides``) for the follower's moves to a
+    position."""
+    nav = overrides.speeds(params.config)
     c, sc = params.config, params.scenario
     ap_params = sc.autopilot  # the scenario's settings (the tilt limit), not the running autopilot
     speed_m_s = c.target_speed_max_m_s
@@ -70,8 +72,8 @@ class GuidedLimiter:
         """How often the follower took over (0 in a nominal flight)."""
         self._env_for: ParamState | None = None
         self._env: E.Envelope | None = None
-        self.speeds: NavSpeeds | None = None
-        """The navigation speeds of the flight mode (None: the parameters')."""
+        self.overrides = NO_OVERRIDES
+        """DO_CHANGE_SPEED's navigation speeds in the current mode."""
         self.reset()
 
     def reset(self) -> None:
@@ -82,12 +84,12 @@ class GuidedLimiter:
         self.track: E.Track | None = None
         self._acc: Vec3 = ZERO3
 
-    def set_speeds(self, speeds: NavSpeeds) -> None:
-        self.speeds, self._env = speeds, None
+    def set_overrides(self, overrides: SpeedOverrides) -> None:
+        self.overrides, self._env = overrides, None
 
     def envelope(self, params: ParamState) -> E.Envelope:
         if self._env_for is not params or self._env is None:
-            self._env_for, self._env = params, envelope_of(params, self.speeds)
+            self._env_for, self._env = params, envelope_of(params, self.overrides)
         return self._env
 
     def set_heading(self, yaw_rad: float, yaw_rate_rad_s: float, t_s: float) -> None:

@@ -2,8 +2,8 @@
 
 ``sitl.mav.auto`` (the mission) and ``sitl.mav.rtl`` are pure state machines: each frame they read a ``NavView``
 (the ``VehicleState`` record and a few flags of the flight layer) and return a list of actions, which
-``sitl.mav.navigator`` carries out on the ``Copter`` through the same path as a GUIDED position target (the
-flight envelope's follower shapes the move at the ``NavSpeeds``). World frame, x north, y west, z up, SI units.
+``sitl.mav.navigator`` carries out on the ``Copter``: a ``Goto`` becomes a jerk-limited leg at the ``NavSpeeds``
+whose targets take the path of a GUIDED target (the flight envelope). World frame, x north, y west, z up, SI.
 """
 
 from __future__ import annotations
@@ -35,6 +35,21 @@ class NavSpeeds:
     def defaults(cfg: FlightConfig) -> NavSpeeds:
         return NavSpeeds(cfg.wpnav_speed_cm_s / CM_PER_M, cfg.wpnav_speed_up_cm_s / CM_PER_M,
                          cfg.wpnav_speed_dn_cm_s / CM_PER_M)  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class SpeedOverrides:
+    """DO_CHANGE_SPEED's speeds (m/s) in force in the current mode (None: the parameter's)."""
+
+    xy_m_s: float | None = None
+    up_m_s: float | None = None
+    down_m_s: float | None = None
+
+    def speeds(self, cfg: FlightConfig) -> NavSpeeds:
+        base = NavSpeeds.defaults(cfg)
+        return NavSpeeds(base.xy_m_s if self.xy_m_s is None else self.xy_m_s,
+                         base.up_m_s if self.up_m_s is None else self.up_m_s,
+                         base.down_m_s if self.down_m_s is None else self.down_m_s)  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)

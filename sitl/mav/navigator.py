@@ -1,16 +1,18 @@
 """The flight layer's own navigation: AUTO's mission, RTL, headings (CONDITION_YAW) and speeds (DO_CHANGE_SPEED).
 
 ``sitl.mav.auto`` and ``sitl.mav.rtl`` decide, from a ``NavView`` each telemetry frame, what to fly; this module
-carries their actions out on the ``Copter`` through the path of a GUIDED position target (``Copter.nav_target``:
-the flight envelope, whose follower shapes a move at the ``NavSpeeds``), keeps the heading slew (``sitl.mav.yaw``)
-on whatever target is held, and sends MISSION_CURRENT / MISSION_ITEM_REACHED. The speeds start from WPNAV_SPEED,
-WPNAV_SPEED_UP and WPNAV_SPEED_DN at every mode change (ArduCopter re-initialises its navigation with each mode);
-DO_CHANGE_SPEED changes them until the next one. It is also the mission protocol's ``MissionListener``.
+carries their actions out on the ``Copter``: each ``Goto`` is a leg (``sitl.mav.scurve``, a jerk-limited S-curve
+at the ``NavSpeeds``, WPNAV_ACCEL and WPNAV_JERK) whose target goes every frame the path of a GUIDED target
+(``Copter.nav_target``: the flight envelope); it keeps the heading slew (``sitl.mav.yaw``) on whatever target is
+held, and sends MISSION_CURRENT / MISSION_ITEM_REACHED. The speeds are WPNAV_SPEED, WPNAV_SPEED_UP and
+WPNAV_SPEED_DN (read when used); DO_CHANGE_SPEED overrides them until the next mode change (ArduCopter
+re-initialises its navigation with each mode). It is also the mission protocol's ``MissionListener``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -51,7 +53,7 @@ class Navigator:
         self.pending: N.Goto | None = None
         """A Goto waiting for the vehicle to finish the stop of a mode change."""
         self.yaw: YawSlew | None = None
-        self.speeds = N.NavSpeeds.defaults(copter.params.config)
+        self.overrides = N.SpeedOverrides()
 
     # ------------------------------------------------------------------ views
     def view(self) -> N.NavView:
@@ -71,7 +73,7 @@ class Navigator:
     def enter(self, mode: int) -> None:
         """The copter has just changed to ``mode`` (and, in the air, started to stop where it is)."""
         self.goal = self.yaw = self.rtl = self.leg = self.pending = None
-        self.set_speeds(N.NavSpeeds.defaults(self.c.params.config))
+        self.set_overrides(N.SpeedOverrides())
         if mode == AUTO:
             self.apply(self.mission.start_or_resume(self.view()))
         elif mode == RTL and self.c.flying:
@@ -182,19 +184,24 @@ class Navigator:
             self.yaw = None
 
     # ------------------------------------------------------------------ commands
-    def set_speeds(self, speeds: N.NavSpeeds) -> None:
-        self.speeds = speeds
-        self.c.limiter.set_speeds(speeds)
+    @property
+    def speeds(self) -> N.NavSpeeds:
+        """The navigation speeds now: the parameters', or DO_CHANGE_SPEED's in this mode."""
+        return self.overrides.speeds(self.c.params.config)
+
+    def set_overrides(self, overrides: N.SpeedOverrides) -> None:
+        self.overrides = overrides
+        self.c.limiter.set_overrides(overrides)
 
     def change_speed(self, kind: int, m_s: float) -> None:
-        s = self.speeds
+        o = self.overrides
         if kind == C.SPEED_TYPE_CLIMB_SPEED:
-            s = dataclasses.replace(s, up_m_s=m_s)
+            o = dataclasses.replace(o, up_m_s=m_s)
         elif kind == C.SPEED_TYPE_DESCENT_SPEED:
-            s = dataclasses.replace(s, down_m_s=m_s)
+            o = dataclasses.replace(o, down_m_s=m_s)
         elif kind in SPEED_TYPES_XY:
-            s = dataclasses.replace(s, xy_m_s=m_s)
-        self.set_speeds(s)
+            o = dataclasses.replace(o, xy_m_s=m_s)
+        self.set_overrides(o)
 
     def condition_yaw(self, angle_deg: float, rate_deg_s: float, direction: int, relative: bool) -> None:
         """MAV_CMD_CONDITION_YAW as a command: turns the held target in GUIDED and AUTO, in the air."""
@@ -237,7 +244,8 @@ class Navigator:
         if c.mode != GUIDED:
             return C.MAV_MISSION_ERROR
         if command == C.MAV_CMD_CONDITION_YAW:
-            self.condition_yaw(params[0], params[1], round(params[2]), params[3] > 0.0)
+            self.condition_yaw(params[0], params[1], 0 if params[2] == 0.0 else int(math.copysign(1.0, params[2])),
+                               params[3] > 0.0)  # fmt: skip
             return C.MAV_MISSION_ACCEPTED
         if command != C.MAV_CMD_NAV_WAYPOINT:
             return C.MAV_MISSION_ERROR

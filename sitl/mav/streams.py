@@ -73,11 +73,25 @@ ID_EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ID_AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 ID_BATTERY_STATUS = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
 ID_MISSION_CURRENT = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
+ID_EKF_STATUS_REPORT = mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT
+ID_GPS_GLOBAL_ORIGIN = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+EKF_HEALTHY = (
+    mavlink.EKF_ATTITUDE
+    | mavlink.EKF_VELOCITY_HORIZ
+    | mavlink.EKF_VELOCITY_VERT
+    | mavlink.EKF_POS_HORIZ_REL
+    | mavlink.EKF_POS_HORIZ_ABS
+    | mavlink.EKF_POS_VERT_ABS
+    | mavlink.EKF_PRED_POS_HORIZ_REL
+    | mavlink.EKF_PRED_POS_HORIZ_ABS
+)
+"""EKF_STATUS_REPORT.flags of ArduPilot's EKF3 with a good GPS: no EKF is simulated (the autopilot reads the state
+directly), so the estimate is always healthy and its variances (innovation test ratios) are 0."""
 
 STREAMABLE = frozenset({*DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL], ID_TIMESYNC, ID_HOME_POSITION})
 """Messages that MAV_CMD_SET_MESSAGE_INTERVAL accepts (HEARTBEAT is always 1 Hz); the REQUEST_DATA_STREAM groups
 and the SRn_ default rates are ``sitl.mav.streamrates``'s."""
-REQUESTABLE = frozenset({*STREAMABLE, ID_HEARTBEAT, ID_AUTOPILOT_VERSION})
+REQUESTABLE = frozenset({*STREAMABLE, ID_HEARTBEAT, ID_AUTOPILOT_VERSION, ID_GPS_GLOBAL_ORIGIN})
 """Messages that MAV_CMD_REQUEST_MESSAGE sends once."""
 
 
@@ -147,6 +161,8 @@ class MessageBuilder:
             ID_EXTENDED_SYS_STATE: self.extended_sys_state,
             ID_AUTOPILOT_VERSION: self.autopilot_version,
             ID_MISSION_CURRENT: self.mission_current,
+            ID_EKF_STATUS_REPORT: self.ekf_status_report,
+            ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
         }
 
     def snapshot(self, now_us: int) -> Snapshot:
@@ -316,6 +332,14 @@ class MessageBuilder:
 
     def extended_sys_state(self, snap: Snapshot) -> Any:
         return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, self.copter.landed_state)
+
+    def ekf_status_report(self, snap: Snapshot) -> Any:
+        return mavlink.MAVLink_ekf_status_report_message(EKF_HEALTHY, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def gps_global_origin(self, snap: Snapshot) -> Any:
+        """The EKF origin: home (the local frame's origin, where every arming puts the vehicle)."""
+        lat, lon, alt, _ = self._global((0.0, 0.0, 0.0))
+        return mavlink.MAVLink_gps_global_origin_message(lat, lon, alt, SIM_EPOCH_UNIX_US + snap.now_us)
 
     def mission_current(self, snap: Snapshot) -> Any:
         return self.copter.nav.mission_current()
