@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import signal
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -426,3 +427,42 @@ def test_mavlink_global_targets_reposition_missions_and_mission_current(start_si
     sitl.send_signal(signal.SIGTERM)
     out, _ = sitl.communicate(timeout=10)
     assert sitl.returncode == 0 and "bad messages 0" in out, out
+
+
+MISSIONS = sorted((Path(__file__).resolve().parents[1] / "flightcore" / "missions").glob("*.waypoints"))
+
+
+def _wpl(path: Path) -> list[tuple]:
+    """A QGC WPL 110 file as the stored MISSION_ITEM_INT fields (every item passing the upload checks)."""
+    items = []
+    for line in path.read_text().splitlines()[1:]:
+        f = line.split("\t")
+        frame, cmd = int(f[2]), int(f[3])
+        p = tuple(float(v) for v in f[4:8])
+        lat, lon, alt = (float(v) for v in f[8:11])
+        x, y = round(lat * E7), round(lon * E7)
+        assert item_problem(M.MAV_MISSION_TYPE_MISSION, frame, cmd, p, x, y, alt) is None, line
+        items.append((frame, cmd, int(f[1]), int(f[11]), *p, x, y, alt))
+    return items
+
+
+@pytest.mark.parametrize("path", MISSIONS, ids=lambda p: p.name)
+def test_shipped_missions_fly_in_auto_in_process(path: Path) -> None:
+    """Each shipped mission in AUTO after a GUIDED take-off to 10 m (as a MAVProxy user flies it): every item
+    reached in order, landed where the mission last placed the vehicle, disarmed; the legs never tilt the paper's
+    autopilot beyond 0.3 rad (the jerk-limited S-curves; a step in acceleration tilted it to 0.5 rad)."""
+    c, _texts, sent, run = _airborne()
+    items = _wpl(path)
+    c.nav.mission_changed(items)
+    assert c.set_mode(M.COPTER_MODE_AUTO) == ACCEPTED
+    t0 = c.vehicle.t_s
+    tilt = [0.0]
+    run(300.0, lambda: (tilt.append(math.hypot(*c.vehicle.state().att_rad[:2])), not c.armed)[1])
+    reached = [m.seq for m in sent if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == list(range(1, len(items))) and not c.armed
+    last = next(it for it in reversed(items) if (it[8], it[9]) != (0, 0))
+    land = to_world(Location(last[0], last[8], last[9], 0.0), CFG, ZERO3)
+    st = c.vehicle.state()
+    assert math.hypot(st.pos_m[0] - land[0], st.pos_m[1] - land[1]) < 0.2 and st.pos_m[2] < 0.06
+    assert max(tilt) < 0.3
+    print(f"{path.name}: AUTO {c.vehicle.t_s - t0:.1f} s to the disarm, largest tilt {max(tilt):.3f} rad")
