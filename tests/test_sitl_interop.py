@@ -284,6 +284,9 @@ HOME_LAT_DEG, HOME_LON_DEG = -22.0, -47.9
 MISSIONS = sorted((Path(__file__).resolve().parents[1] / "flightcore" / "missions").glob("*.waypoints"))
 FLIGHT_TIMEOUT_S = 240.0
 """Wall-clock dead-man of a whole flight (a loaded 2-core machine runs the SITL far slower than --speedup)."""
+AGAIN_S = 5.0
+"""A MAVProxy command whose effect has not shown after this long (wall) is typed again (a loaded MAVProxy may
+still be busy with its parameter download)."""
 
 
 def _north_east_m(lat_deg: float, lon_deg: float) -> tuple[float, float]:
@@ -317,6 +320,7 @@ class _Watch:
         self.armed = False
         self.max_speed_m_s = 0.0
         self.pos: Any = None
+        self.mode: int | None = None
 
     def pump(self, timeout_s: float = 0.2) -> None:
         for m in self.c.poll(timeout_s):
@@ -326,16 +330,22 @@ class _Watch:
             elif t == "MISSION_CURRENT" and (not self.current or self.current[-1] != m.seq):
                 self.current.append(m.seq)
             elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
+                self.mode = m.custom_mode
                 self.armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
                 self.armed_seen |= self.armed
             elif t == "GLOBAL_POSITION_INT":
                 self.pos = m
                 self.max_speed_m_s = max(self.max_speed_m_s, math.hypot(m.vx, m.vy) / 100.0)
 
-    def until(self, cond, what: str, timeout_s: float = FLIGHT_TIMEOUT_S) -> None:
+    def until(self, cond, what: str, timeout_s: float = FLIGHT_TIMEOUT_S, again=None) -> None:
+        """Pump until ``cond()``; ``again()`` (a command typed again, as a user would) every ``AGAIN_S`` meanwhile."""
         deadline = time.monotonic() + timeout_s
+        next_again = time.monotonic() + AGAIN_S
         while not cond():
             assert time.monotonic() < deadline, f"timed out waiting for {what}; reached {self.reached}"
+            if again is not None and time.monotonic() > next_again:
+                again()
+                next_again = time.monotonic() + AGAIN_S
             self.pump()
 
 
@@ -370,14 +380,13 @@ def test_mavproxy_flies_each_shipped_mission_in_auto(start_sitl, tmp_path: Path,
                 return got is not None and got.count == count
 
             w.until(stored, "the mission stored", 30)
-            say("mode guided")
-            w.until(lambda: check.latest.get("HEARTBEAT") is not None
-                    and check.latest["HEARTBEAT"].custom_mode == M.COPTER_MODE_GUIDED, "GUIDED", 30)  # fmt: skip
-            say("arm throttle")
-            w.until(lambda: w.armed, "armed", 30)
-            say("takeoff 10")
-            w.until(lambda: w.pos is not None and w.pos.relative_alt > 9500, "10 m up")
-            say("mode auto")
+            steps = (("mode guided", lambda: w.mode == M.COPTER_MODE_GUIDED, "GUIDED"),
+                     ("arm throttle", lambda: w.armed, "armed"),
+                     ("takeoff 10", lambda: w.pos is not None and w.pos.relative_alt > 9500, "10 m up"),
+                     ("mode auto", lambda: w.mode == M.COPTER_MODE_AUTO, "AUTO"))  # fmt: skip
+            for cmd, done, what in steps:
+                say(cmd)
+                w.until(done, what, again=lambda cmd=cmd: say(cmd))
             w.until(lambda: w.armed_seen and not w.armed, "the landing and disarm")
             say("exit")
     finally:

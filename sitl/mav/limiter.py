@@ -27,7 +27,7 @@ ACC_SMOOTH_S = 0.02
 
 def envelope_of(params: ParamState, overrides: SpeedOverrides = NO_OVERRIDES) -> E.Envelope:
     """The envelope the parameters describe (FENCE_*, PLD_FENCE_* box, PLD_TGT_VMAX, WPNAV_ACCEL*, the tilt) with
-    the navigation speeds (WPNAV_SPEED, _UP, _DN, or DO_CHANGE_SPEED's ``overrides``) for the follower's moves to a
+    the horizontal navigation speed (WPNAV_SPEED, or DO_CHANGE_SPEED's ``overrides``) for the follower's moves to a
     position."""
     nav = overrides.speeds(params.config)
     c, sc = params.config, params.scenario
@@ -50,8 +50,6 @@ def envelope_of(params: ParamState, overrides: SpeedOverrides = NO_OVERRIDES) ->
         accel_z_m_s2=c.wpnav_accel_z_cm_s2 / CM_PER_M,
         tilt_accel_m_s2=sc.plant.body.g_m_s2 * math.tan(ap_params.tilt_max_rad),
         nav_xy_m_s=nav.xy_m_s,
-        nav_up_m_s=nav.up_m_s,
-        nav_down_m_s=nav.down_m_s,
     )
 
 

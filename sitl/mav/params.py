@@ -96,7 +96,7 @@ class FlightConfig:
     wpnav_speed_cm_s: float = 1000.0
     """WPNAV_SPEED: horizontal speed of a position move (GUIDED position target, DO_REPOSITION, AUTO, RTL)."""
     wpnav_speed_dn_cm_s: float = 150.0
-    """WPNAV_SPEED_DN: descent speed of a position move (WPNAV_SPEED_UP the climb speed)."""
+    """WPNAV_SPEED_DN: descent speed of AUTO's and RTL's legs (WPNAV_SPEED_UP the climb speed)."""
     wpnav_jerk_m_s3: float = 1.0
     """WPNAV_JERK: the jerk of the flight layer's legs (AUTO, RTL: jerk-limited S-curves, as WPNav)."""
     wpnav_radius_cm: float = 200.0
@@ -235,9 +235,9 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
             _spec("SIM_UAV_MASS", _PL + "body.mass_kg", 0.1, 50.0, "kg", "quadrotor mass (without payload)"),
             _spec("SIM_VEL_NOISE", _SN + "velocity.noise_std", 0.0, 10.0, "m/s", "velocity noise std", AT_ARM),
             _spec("WPNAV_SPEED_UP", "config.wpnav_speed_up_cm_s", 10, 1000, "cm/s",
-                  "takeoff climb speed, and climb speed of position moves"),
+                  "takeoff climb speed, and climb speed of AUTO and RTL legs"),
             _spec("WPNAV_SPEED", "config.wpnav_speed_cm_s", 20, 2000, "cm/s", "horizontal speed of position moves"),
-            _spec("WPNAV_SPEED_DN", "config.wpnav_speed_dn_cm_s", 10, 500, "cm/s", "descent speed of position moves"),
+            _spec("WPNAV_SPEED_DN", "config.wpnav_speed_dn_cm_s", 10, 500, "cm/s", "AUTO and RTL descent speed"),
             _spec("WPNAV_JERK", "config.wpnav_jerk_m_s3", 1, 20, "m/s/s/s", "jerk of AUTO and RTL legs"),
             _spec("WPNAV_RADIUS", "config.wpnav_radius_cm", 5, 1000, "cm", "AUTO waypoint acceptance radius"),
             _spec("RTL_ALT", "config.rtl_alt_cm", 30, 300000, "cm", "RTL return altitude above home (minimum)"),
