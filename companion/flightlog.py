@@ -169,6 +169,12 @@ class FrameRecord(LogRecord):
     sent: str
     tgt: Sequence[float] | None
     """Position, velocity and acceleration of the pipeline's target (world frame), or None."""
+    health: float = 1.0
+    """The supervisor's health figure of the frame (its lowest input health; the weight follows it)."""
+    cause: str = ""
+    """The supervisor's input with the lowest health ('' when all are whole)."""
+    ff: float = 1.0
+    """Share of the correction's velocity and acceleration sent beside the weighted position correction."""
 
     def as_dict(self) -> dict[str, Any]:
         r = rounded
@@ -176,7 +182,8 @@ class FrameRecord(LogRecord):
             "type": self.TYPE, "ms": self.ms, "t": r(self.t), "phase": self.phase, "stage": self.stage,
             "law": self.law, "z": r(self.z), "zp_hat": r(self.zp_hat), "vzp_hat": r(self.vzp_hat),
             "gust_hat": r(self.gust_hat), "nis": r(self.nis), "d_est": r(self.d_est), "corr": r(self.corr),
-            "weight": r(self.weight), "sent": self.sent, "tgt": None if self.tgt is None else [r(v) for v in self.tgt],
+            "weight": r(self.weight), "health": r(self.health), "cause": self.cause, "ff": r(self.ff),
+            "sent": self.sent, "tgt": None if self.tgt is None else [r(v) for v in self.tgt],
         }  # fmt: skip
 
 

@@ -208,4 +208,5 @@ class MissionStep:
             zp_hat=d["zp_hat_m"], vzp_hat=est.vzp_m_s if est else math.nan, gust_hat=d["gust_force_hat_n"],
             nis=d["nis"], d_est=d["d_est_m"], corr=d["correction_m"], weight=d["weight"], sent=sent,
             tgt=None if target is None else (*target.pos_m, *target.vel_m_s, *target.acc_m_s2),
+            health=d["health"], cause=self.pipeline.health_cause(), ff=d["feed_forward"],
         ))  # fmt: skip

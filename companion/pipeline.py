@@ -16,7 +16,7 @@ from companion.kalman import PayloadKalman
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
 from companion.model import CompanionConfig
 from companion.observer import ReducedOrderObserver
-from companion.supervisor import Supervisor
+from companion.supervisor import INPUTS, FrameSignals, Supervisor, model_mismatch, sample_age_s
 from flightcore.records import Target, Telemetry
 from flightcore.trajectory import RefSample
 
@@ -46,14 +46,16 @@ def make_law(kind: str, cfg: CompanionConfig, reference: ReferenceFn) -> Law:
     raise ValueError(f"unknown attenuation law {kind!r}; choose from {', '.join(LAWS)}")
 
 
-def faded(target: Target, ref: RefSample, weight: float) -> Target:
-    """``ref + weight x (target - ref)`` in position, velocity and acceleration (the heading is the target's)."""
+def faded(target: Target, ref: RefSample, weight: float, feed_forward: float = 1.0) -> Target:
+    """``ref + weight x (target - ref)`` in position, and ``weight x feed_forward`` of it in velocity and
+    acceleration (the heading is the target's)."""
 
-    def mix(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
-        return (b[0] + weight * (a[0] - b[0]), b[1] + weight * (a[1] - b[1]), b[2] + weight * (a[2] - b[2]))
+    def mix(a: tuple[float, ...], b: tuple[float, ...], w: float) -> tuple[float, float, float]:
+        return (b[0] + w * (a[0] - b[0]), b[1] + w * (a[1] - b[1]), b[2] + w * (a[2] - b[2]))
 
-    return Target(mix(target.pos_m, ref.pos), mix(target.vel_m_s, ref.vel), mix(target.acc_m_s2, ref.acc),
-                  target.yaw_rad, target.yaw_rate_rad_s)
+    w_ff = weight * feed_forward
+    return Target(mix(target.pos_m, ref.pos, weight), mix(target.vel_m_s, ref.vel, w_ff),
+                  mix(target.acc_m_s2, ref.acc, w_ff), target.yaw_rad, target.yaw_rate_rad_s)
 
 
 class CompanionPipeline:
@@ -76,7 +78,7 @@ class CompanionPipeline:
         self.mission_t0_s = mission_t0_s
         self.estimate: Estimate | None = None
         self.frames = 0
-        self.supervisor = Supervisor(cfg.supervisor)
+        self.supervisor = Supervisor(cfg.supervisor, cfg.law)
         self.identifier = (PayloadIdentifier(cfg.model, cfg.identify)
                            if cfg.identify.enabled and isinstance(self.estimator, PayloadKalman) else None)
         """Online identification of the payload (the Kalman filter's and the law's model follow it)."""
@@ -116,13 +118,24 @@ class CompanionPipeline:
         t_m = tel.t_s - self.mission_t0_s
         ref = self.reference.sample(max(0.0, t_m))
         target = self.law.target(t_m, ref, self.estimate)
-        w = self.supervisor.update(tel.t_s, arrival_s, lag_s)
-        if w >= 1.0 or self.law.name == "off":
+        corr = (target.pos_m[2] - ref.pos[2], target.vel_m_s[2] - ref.vel[2], target.acc_m_s2[2] - ref.acc[2])
+        model = getattr(self.estimator, "model", self.cfg.model)
+        nis = self.estimate.nis if self.estimate is not None else math.nan
+        sig = FrameSignals(sample_age_s(tel), nis, model_mismatch(self.identified, model), corr)
+        w = self.supervisor.update(tel.t_s, arrival_s, lag_s, sig)
+        ff = self.supervisor.feed_forward
+        if (w >= 1.0 and ff >= 1.0) or self.law.name == "off":
             return target
-        return faded(target, ref, w)
+        return faded(target, ref, w, ff)
+
+    def health_cause(self) -> str:
+        """The supervisor's weakest input of the latest frame ('' when all are whole)."""
+        h = self.supervisor.health
+        return h.cause if h is not None else ""
 
     def diagnostics(self) -> Mapping[str, float]:
         e = self.estimate
+        h = self.supervisor.health
         return {
             "zp_hat_m": e.zp_m if e else math.nan,
             "gust_force_hat_n": e.gust_force_n if e else math.nan,
@@ -131,6 +144,9 @@ class CompanionPipeline:
             "d_est_m": getattr(self.law, "d_est_m", math.nan),
             "correction_m": getattr(self.law, "last_correction_m", math.nan),
             "weight": self.supervisor.weight,
+            "health": h.target if h else 1.0,
+            "feed_forward": self.supervisor.feed_forward,
+            **{f"health_{k}": v for k, v in zip(INPUTS, h.inputs if h else (1.0,) * len(INPUTS), strict=True)},
             "id_mass_kg": self.identified.mass_kg if self.identified else math.nan,
             "id_stiffness_n_m": self.identified.stiffness_n_m if self.identified else math.nan,
         }

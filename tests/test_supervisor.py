@@ -4,6 +4,7 @@ itself is starved; the pure function first, then the pipeline, then a real compa
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -14,9 +15,10 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, SHORT_MISSION, free_udp_port
 
-from companion.model import SupervisorParams, load_config
+from companion.identify import Identified
+from companion.model import LawParams, NominalModel, SupervisorParams, load_config
 from companion.pipeline import CompanionPipeline, faded
-from companion.supervisor import Supervisor, ramp_health
+from companion.supervisor import FrameSignals, Supervisor, model_mismatch, ramp_health
 from flightcore.missionfile import load_mission
 from flightcore.records import Telemetry
 from flightcore.trajectory import RefSample
@@ -80,6 +82,95 @@ def test_repeated_or_out_of_order_frames_change_nothing() -> None:
     assert sup.update(0.5, 100.0) == w and sup.update(0.99, 0.99) == w
 
 
+def _feed_sig(sup: Supervisor, t0: float, n: int, sig_of) -> list[float]:  # noqa: ANN001
+    return [sup.update(t0 + k * PERIOD_S, None, 0.0, sig_of(k)) for k in range(n)]
+
+
+def _fades_within_a_second(ws: list[float]) -> bool:
+    return 0.0 in ws and ws.index(0.0) * PERIOD_S <= 1.0 and all(b <= a for a, b in zip(ws, ws[1:], strict=False))
+
+
+def test_frames_out_of_order_fade_it_and_their_feed_forward_is_dropped() -> None:
+    sup = Supervisor(P)
+    _feed(sup, 0.0, 300)
+    ws = []
+    for k in range(200):  # every tenth frame arrives again after a newer one (a reordering link)
+        t = 3.0 + k * PERIOD_S
+        ws.append(sup.update(t, None))
+        if k % 10 == 0:
+            sup.update(t - 2 * PERIOD_S, None)
+            assert sup.feed_forward == 0.0
+    assert sup.health is not None and sup.health.cause == "order" and min(ws) < 0.5
+
+
+def test_old_samples_fade_it_and_drop_the_feed_forward_at_once() -> None:
+    sup = Supervisor(P)
+    _feed(sup, 0.0, 300)
+    ws = _feed_sig(sup, 3.0, 100, lambda k: FrameSignals(sample_age_s=0.3))  # positions 300 ms old
+    assert _fades_within_a_second(ws) and sup.feed_forward == 0.0 and sup.health.cause == "age"
+    # the weight is rate-limited, the feed-forward is the frame's own: the first stale frame has none
+    sup2 = Supervisor(P)
+    _feed(sup2, 0.0, 300)
+    assert sup2.update(3.0, None, 0.0, FrameSignals(sample_age_s=0.3)) > 0.9 and sup2.feed_forward == 0.0
+
+
+def test_inconsistent_innovations_fade_it_and_it_comes_back() -> None:
+    sup = Supervisor(P)
+    _feed_sig(sup, 0.0, 300, lambda k: FrameSignals(nis=5.0))
+    ws = _feed_sig(sup, 3.0, 200, lambda k: FrameSignals(nis=3.0 * P.nis_bad))
+    assert _fades_within_a_second(ws) and sup.health.cause == "nis"
+    back = _feed_sig(sup, 5.0, round((P.fade_up_s + P.nis_window_s) / PERIOD_S) + 1, lambda k: FrameSignals(nis=5.0))
+    assert back[-1] == 1.0
+    single = Supervisor(P)  # one wild frame in a consistent filter is not inconsistency
+    ws = _feed_sig(single, 0.0, 300, lambda k: FrameSignals(nis=1e6 if k == 150 else 5.0))
+    assert min(ws) == 1.0
+
+
+def test_a_correction_pinned_at_its_limit_fades_it() -> None:
+    law = LawParams()
+    sup = Supervisor(P, law)
+    ws = _feed_sig(sup, 0.0, 100, lambda k: FrameSignals(correction=(0.01 * math.sin(k / 10), 0.0, 0.0)))
+    assert min(ws) == 1.0
+    ws = _feed_sig(sup, 1.0, 300, lambda k: FrameSignals(correction=(0.0, 0.0, law.max_daz_m_s2)))
+    assert min(ws) == 0.0 and sup.health.cause == "saturation"
+    assert ws.index(0.0) * PERIOD_S <= P.saturation_window_s + 1.0  # pinned for the window, then within 1 s
+
+
+def test_a_gross_model_contradiction_fades_it() -> None:
+    model = NominalModel()
+    sure = Identified(model.payload_mass_kg, 2.0 * model.stiffness_n_m, 0.02, 0.02, 500, 0)
+    assert model_mismatch(sure, model) == pytest.approx(0.98)
+    assert model_mismatch(None, model) == 0.0
+    unsure = Identified(model.payload_mass_kg, 1.1 * model.stiffness_n_m, 0.02, 0.2, 10, 0)
+    assert model_mismatch(unsure, model) == 0.0
+    sup = Supervisor(P)
+    ws = _feed_sig(sup, 0.0, 200, lambda k: FrameSignals(model_mismatch=model_mismatch(sure, model)))
+    assert _fades_within_a_second(ws) and sup.health.cause == "model"
+
+
+def test_a_late_frame_keeps_the_position_fade_smooth_but_sends_no_correction_feed_forward() -> None:
+    cfg = load_config("case1", sensors="ideal", overrides={"supervisor": {"saturation_ok_share": 2.0,
+                                                                              "saturation_bad_share": 3.0}})
+    ref = load_mission("five_stage.waypoints").to_trajectory()  # (made-up telemetry pins the law at its limits)
+    pipe = CompanionPipeline(cfg, ref, "improved")
+    ws, ffs = [], []
+    for k in range(1200):
+        t = 35.0 + k * PERIOD_S  # in the gust
+        late = 0.15 if 1000 <= k < 1020 else 0.0  # a 150 ms stall read at once
+        tel = Telemetry(t_s=t, pos_m=(0.0, 0.0, 10.0 + 0.01 * math.sin(3 * t)), pos_t_s=t,
+                        vel_m_s=(0.0, 0.0, 0.03 * math.cos(3 * t)), vel_t_s=t, att_rad=(0.0, 0.0, 0.5), att_t_s=t,
+                        thrust_n=26.0 + math.sin(7 * t), thrust_t_s=t, accel_m_s2=(0.0, 0.0, 9.9), accel_t_s=t)
+        target = pipe.on_frame(tel, t + 0.003 + late * (1 - (k - 1000) / 20) if late else t + 0.003)
+        ws.append(pipe.supervisor.weight)
+        ffs.append(pipe.supervisor.feed_forward)
+        if k == 1000:
+            r = ref.sample(t)
+            assert ffs[-1] == 0.0 and ws[-1] > 0.9  # the late frame: position still mostly corrected...
+            assert target.acc_m_s2 == r.acc and target.vel_m_s == r.vel  # ... but no feed-forward held
+    assert ws[999] == 1.0 and min(ws) < ws[999]
+    assert max(abs(a - b) for a, b in zip(ws, ws[1:], strict=False)) <= PERIOD_S / P.fade_down_s + 1e-12
+
+
 def test_faded_target_is_the_reference_at_zero_and_the_law_at_one() -> None:
     cfg = load_config("case1", sensors="ideal")
     ref = load_mission("five_stage.waypoints").to_trajectory()
@@ -128,6 +219,8 @@ def test_a_starved_companion_fades_its_correction(tmp_path: Path) -> None:
     frames = _frames(log, lambda r: r["phase"] == "mission")
     starved = [r["weight"] for r in frames if 4.0 < r["t"] < 4.0 + STOPS]
     assert starved and min(starved) == 0.0, starved[:50]
+    health = [r["health"] for r in frames if 4.0 < r["t"] < 4.0 + STOPS]
+    assert min(health) == 0.0 and {r["cause"] for r in frames if r["health"] == 0.0} >= {"delay"}
     assert sum(w < 0.5 for w in starved) > len(starved) / 2  # off most of the time while it recurs
 
 
