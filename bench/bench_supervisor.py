@@ -57,14 +57,14 @@ FAULT_START_S = 10.0
 request fails the flight before it starts), the faults cover the mission from about 8 s on, the gust included."""
 
 
-def link_fault(cond: str, burst_len: float) -> LinkFault | None:
+def link_fault(cond: str, burst_len: float, seed: int = FAULT_SEED) -> LinkFault | None:
     if cond == "jitter":
         p = FaultParams(loss=0.1, jitter_ms=20.0, start_s=FAULT_START_S)
     elif cond == "bursts":
         p = FaultParams(loss=0.3, burst_len=burst_len, start_s=FAULT_START_S)
     else:
         return None
-    return LinkFault(p, p, FAULT_SEED)
+    return LinkFault(p, p, seed)
 
 
 def in_mission(log: Path) -> Callable[[], bool]:
@@ -110,7 +110,8 @@ def fly_one(spec: FlySpec, cond: str) -> dict[str, Any]:
             stopper.stop()
         rec = fl.finish()
     except FlyError as exc:
-        return {"error": str(exc).splitlines()[0]}
+        lines = str(exc).splitlines()
+        return {"error": f"{lines[0].split(';')[0]}: {lines[-1].strip()}"}
     finally:
         if stopper is not None:
             stopper.stop()
@@ -140,6 +141,7 @@ def main() -> int:
     ap.add_argument("--burst-len", type=float, default=40.0, help="mean loss burst (datagrams) of 'bursts'")
     ap.add_argument("--guid-timeout-s", type=float, default=None,
                     help="GUID_TIMEOUT the companion sets (default: its own, 0.2 s)")
+    ap.add_argument("--attempts", type=int, default=3, help="tries per flight (link faults: the next fault seed)")
     ap.add_argument("--runs-dir", type=Path, default=None, help="keep the run folders here")
     ap.add_argument("--json", type=Path, default=None, help="append each flight's figures to this JSONL file")
     a = ap.parse_args()
@@ -157,11 +159,18 @@ def main() -> int:
                 recs = {}
                 for law in LAWS:
                     extra = () if a.guid_timeout_s is None else ("--guid-timeout-s", f"{a.guid_timeout_s:g}")
-                    spec = FlySpec(SCENARIO, law, seed, root / cond / f"{law}-seed{seed}", lockstep=False,
-                                   takeoff_handover_m=GROUND_HANDOVER_M, link_fault=link_fault(cond, a.burst_len),
-                                   companion_args=extra)
-                    recs[law] = fly_one(spec, cond)
-                    print(f"  {cond} seed {seed} {law}: {_short(recs[law])}", file=sys.stderr, flush=True)
+                    errors: list[str] = []
+                    for attempt in range(a.attempts):  # a failed flight again, with the next fault seed
+                        lf = link_fault(cond, a.burst_len, FAULT_SEED + attempt)
+                        spec = FlySpec(SCENARIO, law, seed, root / cond / f"{law}-seed{seed}-{attempt}",
+                                       lockstep=False, takeoff_handover_m=GROUND_HANDOVER_M, link_fault=lf,
+                                       companion_args=extra)
+                        recs[law] = fly_one(spec, cond)
+                        print(f"  {cond} seed {seed} {law}: {_short(recs[law])}", file=sys.stderr, flush=True)
+                        if "error" not in recs[law]:
+                            break
+                        errors.append(recs[law]["error"])
+                    recs[law]["failed_attempts"] = errors
                 load = os.getloadavg()
                 rows.append((cond, seed, load, recs))
                 if a.json:
@@ -173,8 +182,8 @@ def main() -> int:
 
 
 def _slim(r: dict[str, Any]) -> dict[str, Any]:
-    keys = ("error", "iae_dyn_m_s", "payload_acc_rms_m_s2", "weight_mean", "health_mean", "faded_share", "stops",
-            "wall_s", "diverged", "companion_warnings")
+    keys = ("error", "failed_attempts", "iae_dyn_m_s", "payload_acc_rms_m_s2", "weight_mean", "health_mean",
+            "faded_share", "stops", "wall_s", "diverged", "companion_warnings")
     return {k: r[k] for k in keys if k in r}
 
 
@@ -191,7 +200,7 @@ def report(rows: list[tuple[str, int, tuple[float, float, float], dict[str, dict
     lines = [f"{SCENARIO}, five-stage mission, real time; bursts: mean {a.burst_len:g} datagrams; fault seed "
              f"{FAULT_SEED}; GUID_TIMEOUT {guid}; change = improved / off - 1", ""]
     head = (f"{'condition':>9s} {'seed':>4s} {'load 1/5 min':>12s} {'IAE_dyn off':>11s} {'impr':>7s} {'change':>8s} "
-            f"{'acc off':>8s} {'impr':>7s} {'change':>8s} {'weight':>7s} {'health':>7s} {'faded':>6s}")
+            f"{'acc off':>8s} {'impr':>7s} {'change':>8s} {'weight':>7s} {'health':>7s} {'faded':>6s} {'tries':>5s}")
     lines += [head, "-" * len(head)]
     for cond, seed, load, recs in rows:
         off, imp = recs["off"], recs["improved"]
@@ -202,8 +211,14 @@ def report(rows: list[tuple[str, int, tuple[float, float, float], dict[str, dict
         a0, a1 = off["payload_acc_rms_m_s2"], imp["payload_acc_rms_m_s2"]
         lines.append(f"{cond:>9s} {seed:>4d} {load[0]:>5.1f} {load[1]:>5.1f}  {i0:>10.3f} {i1:>7.3f} "
                      f"{100 * (i1 / i0 - 1):>+7.1f}% {a0:>8.3f} {a1:>7.3f} {100 * (a1 / a0 - 1):>+7.1f}% "
-                     f"{imp['weight_mean']:>7.2f} {imp['health_mean']:>7.2f} {100 * imp['faded_share']:>5.0f}%")
-    lines.append("weight, health: the improved flight's mission-frame means; faded: its frames with weight < 0.5")
+                     f"{imp['weight_mean']:>7.2f} {imp['health_mean']:>7.2f} {100 * imp['faded_share']:>5.0f}% "
+                     f"{len(off['failed_attempts']) + 1}/{len(imp['failed_attempts']) + 1:<3d}")
+    lines.append("weight, health: the improved flight's mission-frame means; faded: its frames with weight < 0.5; "
+                 "tries: flights flown off/improved until one completed (each retry: the next fault seed)")
+    for cond, seed, _, recs in rows:
+        for law, r in recs.items():
+            for e in r.get("failed_attempts", []):
+                lines.append(f"  failed: {cond} seed {seed} {law}: {e}")
     return "\n".join(lines)
 
 

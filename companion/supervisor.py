@@ -17,8 +17,8 @@ rings the payload instead of calming it. Per frame the supervisor turns each fig
 - **nis**: innovation consistency, the Kalman filter's normalised innovation squared, median over
   ``nis_window_s``;
 - **model**: the identification's evidence that the model in use is wrong (``model_mismatch``);
-- **saturation**: the share of frames over ``saturation_window_s`` whose correction sits at one of the law's
-  limits (amplitude or rate): the law asks for more than it may do.
+- **saturation**: the share of frames over ``saturation_window_s`` whose correction sits at the law's position
+  or velocity bound (``SaturationMeter``): the law asks for more than it may do.
 
 The health figure is the lowest; the weight follows it, falling at most ``1 / fade_down_s`` per second and
 rising at most ``1 / fade_up_s``. The pipeline sends ``off + weight x (law - off)``: at weight 0 exactly the
@@ -32,6 +32,7 @@ companion and a wall-clock delay means nothing).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -128,46 +129,46 @@ class _WindowMin:
 
 @dataclass
 class _Window:
-    """(t, v) samples of the last ``window_s`` seconds: their sum and median."""
+    """(t, v) samples of the last ``window_s`` seconds: their sum, share and median (a sorted copy is kept, so a
+    frame costs a bisection, not a sort)."""
 
     window_s: float
     q: deque[tuple[float, float]] = field(default_factory=deque)
     total: float = 0.0
+    ordered: list[float] = field(default_factory=list)
 
     def push(self, t: float, v: float) -> None:
         self.q.append((t, v))
         self.total += v
+        bisect.insort(self.ordered, v)
         self.expire(t)
 
     def expire(self, t: float) -> None:
         while self.q and self.q[0][0] < t - self.window_s:
-            self.total -= self.q.popleft()[1]
+            v = self.q.popleft()[1]
+            self.total -= v
+            del self.ordered[bisect.bisect_left(self.ordered, v)]
 
     def median(self) -> float:
-        if not self.q:
-            return math.nan
-        vs = sorted(v for _, v in self.q)
-        return vs[len(vs) // 2]
+        return self.ordered[len(self.ordered) // 2] if self.ordered else math.nan
 
     def share(self) -> float:
         return self.total / len(self.q) if self.q else 0.0
 
 
 class SaturationMeter:
-    """Whether a correction sits at one of the law's limits (``companion.laws.CorrectionLimiter``'s)."""
+    """Whether a correction sits at one of the law's position or velocity bounds
+    (``companion.laws.CorrectionLimiter``'s). The acceleration bound and the rate bounds are not counted: there
+    the law works in a strong gust (case 2's sits at its acceleration bound on 3 % of the frames, for whole
+    seconds, and is three times better than off); a position or velocity correction at its bound is one the law
+    cannot make (never in a nominal case 1 or case 2 flight)."""
 
     def __init__(self, p: LawParams) -> None:
-        self.amp = (p.max_dz_m, p.max_dvz_m_s, p.max_daz_m_s2)
-        self.rate = (p.max_dz_rate_m_s, p.max_dvz_rate_m_s2, p.max_daz_rate_m_s3)
-        self._prev: tuple[float, float, float] | None = None
+        self.amp = (p.max_dz_m, p.max_dvz_m_s)
 
-    def saturated(self, corr: tuple[float, float, float], dt_s: float) -> bool:
+    def saturated(self, corr: tuple[float, float, float]) -> bool:
         tol = 1.0 - SATURATION_TOLERANCE
-        prev, self._prev = self._prev, corr
-        if any(abs(c) >= tol * lim for c, lim in zip(corr, self.amp, strict=True)):
-            return True
-        return prev is not None and any(
-            abs(c - q) >= tol * r * dt_s for c, q, r in zip(corr, prev, self.rate, strict=True))
+        return abs(corr[0]) >= tol * self.amp[0] or abs(corr[1]) >= tol * self.amp[1]
 
 
 class Supervisor:
@@ -221,7 +222,7 @@ class Supervisor:
         else:
             self._nis.expire(frame_t_s)
         if sig.correction is not None and self._meter is not None:
-            self._sat.push(frame_t_s, float(self._meter.saturated(sig.correction, dt)))
+            self._sat.push(frame_t_s, float(self._meter.saturated(sig.correction)))
         nis = self._nis.median() if len(self._nis.q) >= p.nis_min_frames else 0.0
         inputs = (
             ramp_health(delay_var, p.delay_var_ok_s, p.delay_var_bad_s),

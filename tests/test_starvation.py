@@ -37,6 +37,10 @@ GUID_TIMEOUT_S = 0.5
 """Longer than a stall: with the companion's 0.2 s default the autopilot brakes the vehicle to a stop at most
 stalls (its GUID_TIMEOUT drops the reference's velocity as well), for either law, and the two flights differ by
 where the brakes fell (docs/estimation.md, "The supervisor"), not by the correction."""
+STALE_S = 1.0
+"""The companion's stale-telemetry limit (default 0.5 s of wall time): on a loaded machine the SITL's arming
+(it builds the vehicle and its gust field) can hold the telemetry back for 0.6-0.8 s, and the companion would
+hold on the ground before the test starts; the stalls here are 0.2 s."""
 ACC_TOL_M_S2 = 1e-3
 """The log rounds the targets (``flightlog.LOG_DIGITS``)."""
 SCENARIO = """extends = "case1"
@@ -111,7 +115,7 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[dict[st
     for law in ("off", "improved"):
         spec = FlySpec(str(d / "starve.toml"), law, 0, d / law, mission=str(d / "starve.waypoints"), lockstep=False,
                        companion_config="case1", takeoff_handover_m=GROUND_HANDOVER_M, keep_log=True,
-                       companion_args=("--guid-timeout-s", str(GUID_TIMEOUT_S)))
+                       companion_args=("--guid-timeout-s", str(GUID_TIMEOUT_S), "--stale-s", str(STALE_S)))
         out[law] = _fly_starved(spec)
     return out
 
