@@ -178,11 +178,10 @@ class SupervisorParams:
     1-sigma 8 %) while the law on the declared, true, model works; only a gross contradiction counts."""
     model_bad_rel: float = 0.9
     """(The identification is kept within 0.5-2x of the declared values: 1 is the most it can say.)"""
-    saturation_ok_share: float = 0.75
-    """Share of the frames over ``saturation_window_s`` whose correction is at a limit still trusted. In a
-    nominal case 1 gust the law works at its acceleration limit up to 68 % of a second and helps; pinned there
-    for a whole second it is fighting something it cannot win."""
-    saturation_bad_share: float = 1.0
+    saturation_ok_share: float = 0.2
+    """Share of the frames over ``saturation_window_s`` whose correction is at its position or velocity bound
+    still trusted (``companion.supervisor.SaturationMeter``; never reached in a nominal case 1 or 2 flight)."""
+    saturation_bad_share: float = 0.6
     saturation_window_s: float = 1.0
     fade_down_s: float = 0.5
     """From full correction to none in at most this long once health drops (the issue asks within 1 s)."""

@@ -131,7 +131,9 @@ def test_a_correction_pinned_at_its_limit_fades_it() -> None:
     sup = Supervisor(P, law)
     ws = _feed_sig(sup, 0.0, 100, lambda k: FrameSignals(correction=(0.01 * math.sin(k / 10), 0.0, 0.0)))
     assert min(ws) == 1.0
-    ws = _feed_sig(sup, 1.0, 300, lambda k: FrameSignals(correction=(0.0, 0.0, law.max_daz_m_s2)))
+    at_acc = _feed_sig(sup, 1.0, 300, lambda k: FrameSignals(correction=(0.0, 0.0, law.max_daz_m_s2)))
+    assert min(at_acc) == 1.0  # the acceleration bound is where the law works in a strong gust
+    ws = _feed_sig(sup, 4.0, 300, lambda k: FrameSignals(correction=(-law.max_dz_m, 0.0, 0.0)))
     assert min(ws) == 0.0 and sup.health.cause == "saturation"
     assert ws.index(0.0) * PERIOD_S <= P.saturation_window_s + 1.0  # pinned for the window, then within 1 s
 
