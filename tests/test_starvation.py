@@ -124,8 +124,14 @@ def test_the_supervisor_fades_a_starved_correction_within_a_second(flights) -> N
     rec, stops = flights["improved"]
     assert stops >= 20 and not rec["diverged"], rec
     frames = _mission_frames(Path(rec["run_dir"]) / COMPANION_LOG)
-    first = next(i for i, r in enumerate(frames) if r.get("health", 1.0) < 1.0)
-    t_first = frames[first]["t"]
+    health = [r.get("health", 1.0) for r in frames]
+    t = [r["t"] for r in frames]
+
+    def held_at_zero(i: int) -> bool:  # health 0 from frame i for FADE_S (a stall's delay peak holds it)
+        return all(h == 0.0 for h, tj in zip(health[i:], t[i:], strict=True) if tj <= t[i] + FADE_S)
+
+    first = next(i for i in range(len(frames)) if health[i] == 0.0 and held_at_zero(i))
+    t_first = t[first]
     faded = next(r["t"] for r in frames[first:] if r["weight"] == 0.0)
     assert faded - t_first <= FADE_S  # frame time: the fade is the frames' own, not the wall's
     later = [r for r in frames if r["t"] > t_first + FADE_S]
