@@ -6,7 +6,8 @@ Run: ``python bench/bench_supervisor.py [--conditions jitter,bursts,sigstop,busy
 
 - ``direct``: no fault (the reference figure);
 - ``jitter``: a ``labtools.linkfault`` relay both ways, 10 % loss and 0-20 ms of jitter;
-- ``bursts``: the relay both ways, 30 % loss in bursts (mean ``--burst-len`` datagrams, about 8 per frame);
+- ``bursts``: the relay both ways, 30 % loss in bursts (mean ``--burst-len`` datagrams; the SITL sends a frame's
+  messages in one datagram, so 5 datagrams are 50 ms);
   both from ``FAULT_START_S`` after the relay starts;
 - ``sigstop``: the companion SIGSTOPped for 200 ms every second from 2 s into the mission to its exit;
 - ``busy``: eight busy processes competing for the cores from the start to the end of the flight (this slows
@@ -52,6 +53,10 @@ ARM_T_S = 2.0
 """The stalls start at this mission time (in the climb, clear of the ground)."""
 BUSY_PROCESSES = 8
 FAULT_SEED = 3
+STALE_S = 1.0
+"""The companion's stale-telemetry limit in these flights (its default 0.5 s of wall time): on a loaded machine the
+SITL's arming (it builds the vehicle and its gust field) holds the telemetry back for 0.5-0.9 s, and the companion
+then holds on the ground (most flights at load 7); the stalls here are 0.2 s and the bursts 50 ms."""
 FAULT_START_S = 10.0
 """The relay's faults start this long after it does: the set-up's requests and the take-off pass clean (a lost
 request fails the flight before it starts), the faults cover the mission from about 8 s on, the gust included."""
@@ -138,9 +143,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--conditions", default="jitter,bursts,sigstop", help=f"comma-separated: {','.join(CONDITIONS)}")
     ap.add_argument("--seeds", default="0,1", help="comma-separated scenario seeds")
-    ap.add_argument("--burst-len", type=float, default=40.0, help="mean loss burst (datagrams) of 'bursts'")
+    ap.add_argument("--burst-len", type=float, default=5.0, help="mean loss burst (datagrams) of 'bursts'")
     ap.add_argument("--guid-timeout-s", type=float, default=None,
                     help="GUID_TIMEOUT the companion sets (default: its own, 0.2 s)")
+    ap.add_argument("--stale-s", type=float, default=STALE_S,
+                    help="the companion's stale-telemetry limit (its default: 0.5 s)")
     ap.add_argument("--attempts", type=int, default=3, help="tries per flight (link faults: the next fault seed)")
     ap.add_argument("--runs-dir", type=Path, default=None, help="keep the run folders here")
     ap.add_argument("--json", type=Path, default=None, help="append each flight's figures to this JSONL file")
@@ -158,7 +165,9 @@ def main() -> int:
             for seed in seeds:
                 recs = {}
                 for law in LAWS:
-                    extra = () if a.guid_timeout_s is None else ("--guid-timeout-s", f"{a.guid_timeout_s:g}")
+                    extra = ("--stale-s", f"{a.stale_s:g}")
+                    if a.guid_timeout_s is not None:
+                        extra += ("--guid-timeout-s", f"{a.guid_timeout_s:g}")
                     errors: list[str] = []
                     for attempt in range(a.attempts):  # a failed flight again, with the next fault seed
                         lf = link_fault(cond, a.burst_len, FAULT_SEED + attempt)
@@ -196,9 +205,9 @@ def _short(r: dict[str, Any]) -> str:
 
 def report(rows: list[tuple[str, int, tuple[float, float, float], dict[str, dict[str, Any]]]],
            a: argparse.Namespace) -> str:
-    guid = "companion default" if a.guid_timeout_s is None else f"{a.guid_timeout_s:g} s"
+    guid = "companion default 0.2 s" if a.guid_timeout_s is None else f"{a.guid_timeout_s:g} s"
     lines = [f"{SCENARIO}, five-stage mission, real time; bursts: mean {a.burst_len:g} datagrams; fault seed "
-             f"{FAULT_SEED}; GUID_TIMEOUT {guid}; change = improved / off - 1", ""]
+             f"{FAULT_SEED}; GUID_TIMEOUT {guid}; stale-s {a.stale_s:g}; change = improved / off - 1", ""]
     head = (f"{'condition':>9s} {'seed':>4s} {'load 1/5 min':>12s} {'IAE_dyn off':>11s} {'impr':>7s} {'change':>8s} "
             f"{'acc off':>8s} {'impr':>7s} {'change':>8s} {'weight':>7s} {'health':>7s} {'faded':>6s} {'tries':>5s}")
     lines += [head, "-" * len(head)]
