@@ -64,7 +64,7 @@ from companion.flightlog import (
 )
 from companion.mavlink_io import MavlinkLink
 from companion.mission_step import MissionStep
-from companion.pipeline import CompanionPipeline
+from companion.pipeline import CompanionPipeline, warm_up
 from companion.plan import (
     DEFAULT_ENDPOINT,
     DEFAULT_HANDOVER_M,
@@ -106,6 +106,7 @@ class CompanionDaemon:
             link, self.fs, (opts.system_id, opts.component_id), clock,
             following=lambda: self.phase == Phase.LINK_LOST, stopping=lambda: self.stop_requested, note=self.event,
         )  # fmt: skip
+        warm_up(plan.config, plan.reference, opts.attenuation, opts.estimator)  # before the flight, not in it
         pipeline = CompanionPipeline(plan.config, plan.reference, opts.attenuation, opts.estimator)
         self.autopilot = AutopilotState()
         self.mission = MissionStep(plan, self.fs, self.limits, pipeline, opts.attenuation, link, self.session, log,

@@ -24,6 +24,9 @@ LAWS = ("off", "paper", "improved")
 SCHEDULE_EVERY_FRAMES = 10
 """The identified payload is looked at every this many frames (10 Hz at 100 Hz telemetry): it moves slowly."""
 ESTIMATORS = ("observer", "kalman")
+WARM_UP_FRAMES = 3
+"""Made-up frames ``warm_up`` runs: the first starts the estimator, the next ones run every kernel once."""
+WARM_UP_PERIOD_S = 0.01
 DEFAULT_ESTIMATOR = {"off": "kalman", "paper": "observer", "improved": "kalman"}
 """The paper's law runs on the paper's observer; ours on the Kalman filter; ``off`` still estimates (scored)."""
 
@@ -150,3 +153,16 @@ class CompanionPipeline:
             "id_mass_kg": self.identified.mass_kg if self.identified else math.nan,
             "id_stiffness_n_m": self.identified.stiffness_n_m if self.identified else math.nan,
         }
+
+
+def warm_up(cfg: CompanionConfig, reference: ReferenceFn, law: str = "improved", estimator: str | None = None) -> None:
+    """Run a throwaway pipeline on a few made-up frames of a vehicle at rest, so that the estimator's and the
+    identifier's compiled kernels are loaded (from numba's cache: 0.6 s at load 6 on 2 cores, over 1 s at load 9)
+    before the flight, not on its first mission frame, where that stall held a real-time take-off on the ground
+    as stale telemetry and counts as the companion's own lag."""
+    pipe = CompanionPipeline(cfg, reference, law, estimator)
+    weight_n = cfg.model.total_mass_kg * cfg.model.g_m_s2
+    for k in range(WARM_UP_FRAMES):
+        t = k * WARM_UP_PERIOD_S
+        pipe.on_frame(Telemetry(t_s=t, pos_t_s=t, vel_t_s=t, att_t_s=t, accel_m_s2=(0.0, 0.0, cfg.model.g_m_s2),
+                                accel_t_s=t, thrust_n=weight_n, thrust_t_s=t))
