@@ -8,7 +8,8 @@ Run: ``python bench/bench_supervisor.py [--conditions jitter,bursts,sigstop,busy
 - ``jitter``: a ``labtools.linkfault`` relay both ways, 10 % loss and 0-20 ms of jitter;
 - ``bursts``: the relay both ways, 30 % loss in bursts (mean ``--burst-len`` datagrams; the SITL sends a frame's
   messages in one datagram, so 5 datagrams are 50 ms);
-  both from ``FAULT_START_S`` after the relay starts;
+  both from ``FAULT_START_S`` after the relay starts; ``bursts_fwd``: the same on the telemetry only (the
+  companion's targets all arrive);
 - ``sigstop``: the companion SIGSTOPped for 200 ms every second from 2 s into the mission to its exit;
 - ``busy``: eight busy processes competing for the cores from the start to the end of the flight (this slows
   everything else on the machine: run it rarely).
@@ -45,7 +46,7 @@ from mission.flyscore import COMPANION_LOG  # noqa: E402
 
 SCENARIO = "case1"
 LAWS = ("off", "improved")
-CONDITIONS = ("direct", "jitter", "bursts", "sigstop", "busy")
+CONDITIONS = ("direct", "jitter", "bursts", "bursts_fwd", "sigstop", "busy")
 STOP_S = 0.2
 """SIGSTOP length; one every ``STOP_PERIOD_S``."""
 STOP_PERIOD_S = 1.0
@@ -65,11 +66,11 @@ request fails the flight before it starts), the faults cover the mission from ab
 def link_fault(cond: str, burst_len: float, seed: int = FAULT_SEED) -> LinkFault | None:
     if cond == "jitter":
         p = FaultParams(loss=0.1, jitter_ms=20.0, start_s=FAULT_START_S)
-    elif cond == "bursts":
+    elif cond in ("bursts", "bursts_fwd"):
         p = FaultParams(loss=0.3, burst_len=burst_len, start_s=FAULT_START_S)
     else:
         return None
-    return LinkFault(p, p, seed)
+    return LinkFault(p, FaultParams() if cond == "bursts_fwd" else p, seed)
 
 
 def in_mission(log: Path) -> Callable[[], bool]:
