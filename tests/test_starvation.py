@@ -114,7 +114,7 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[dict[st
     out = {}
     for law in ("off", "improved"):
         spec = FlySpec(str(d / "starve.toml"), law, 0, d / law, mission=str(d / "starve.waypoints"), lockstep=False,
-                       companion_config="case1", takeoff_handover_m=GROUND_HANDOVER_M, keep_log=True,
+                       vehicle="paper_case1", takeoff_handover_m=GROUND_HANDOVER_M, keep_log=True,
                        companion_args=("--guid-timeout-s", str(GUID_TIMEOUT_S), "--stale-s", str(STALE_S)))
         out[law] = _fly_starved(spec)
     return out

@@ -151,7 +151,7 @@ def test_a_gross_model_contradiction_fades_it() -> None:
 
 
 def test_a_late_frame_keeps_the_position_fade_smooth_but_sends_no_correction_feed_forward() -> None:
-    cfg = load_config("case1", sensors="ideal", overrides={"supervisor": {"saturation_ok_share": 2.0,
+    cfg = load_config("paper_case1", sensors="ideal", overrides={"supervisor": {"saturation_ok_share": 2.0,
                                                                               "saturation_bad_share": 3.0}})
     ref = load_mission("five_stage.waypoints").to_trajectory()  # (made-up telemetry pins the law at its limits)
     pipe = CompanionPipeline(cfg, ref, "improved")
