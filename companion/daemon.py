@@ -106,7 +106,6 @@ class CompanionDaemon:
             link, self.fs, (opts.system_id, opts.component_id), clock,
             following=lambda: self.phase == Phase.LINK_LOST, stopping=lambda: self.stop_requested, note=self.event,
         )  # fmt: skip
-        warm_up(plan.config, plan.reference, opts.attenuation, opts.estimator)  # before the flight, not in it
         pipeline = CompanionPipeline(plan.config, plan.reference, opts.attenuation, opts.estimator)
         self.autopilot = AutopilotState()
         self.mission = MissionStep(plan, self.fs, self.limits, pipeline, opts.attenuation, link, self.session, log,
@@ -346,7 +345,13 @@ class CompanionDaemon:
         self._step(obs, ms, m)
 
     def _start_flight(self, ms: int) -> None:
-        """Take off, or take over a vehicle found armed: all on this frame (``companion.flight_start``)."""
+        """Take off, or take over a vehicle found armed: all on this frame (``companion.flight_start``).
+
+        In real time the compiled kernels are loaded first (``pipeline.warm_up``), on the ground: on the first
+        mission frame their second held the take-off as stale telemetry. In lockstep the autopilot waits for us
+        and nothing is warmed (a lockstep flight stays what it was)."""
+        if not self.lockstep:
+            warm_up(self.plan.config, self.plan.reference, self.opts.attenuation, self.opts.estimator)
         if not self.armed:
             self._step(self.start.take_off(ms, self.autopilot), ms)
             return
