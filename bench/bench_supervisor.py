@@ -55,9 +55,10 @@ ARM_T_S = 2.0
 BUSY_PROCESSES = 8
 FAULT_SEED = 3
 STALE_S = 1.0
-"""The companion's stale-telemetry limit in these flights (its default 0.5 s of wall time): on a loaded machine the
-SITL's arming (it builds the vehicle and its gust field) holds the telemetry back for 0.5-0.9 s, and the companion
-then holds on the ground (most flights at load 7); the stalls here are 0.2 s and the bursts 50 ms."""
+"""The companion's stale-telemetry limit in these flights (its default 0.5 s of wall time): on a loaded machine a
+companion that loaded its compiled kernels on its first mission frame took 0.6-1.3 s over it and held the
+take-off on the ground (most flights at load 7; it now loads them before the take-off); the stalls here are 0.2 s
+and the bursts 50 ms."""
 FAULT_START_S = 10.0
 """The relay's faults start this long after it does: the set-up's requests and the take-off pass clean (a lost
 request fails the flight before it starts), the faults cover the mission from about 8 s on, the gust included."""

@@ -38,9 +38,9 @@ GUID_TIMEOUT_S = 0.5
 stalls (its GUID_TIMEOUT drops the reference's velocity as well), for either law, and the two flights differ by
 where the brakes fell (docs/estimation.md, "The supervisor"), not by the correction."""
 STALE_S = 1.0
-"""The companion's stale-telemetry limit (default 0.5 s of wall time): on a loaded machine the SITL's arming
-(it builds the vehicle and its gust field) can hold the telemetry back for 0.6-0.8 s, and the companion would
-hold on the ground before the test starts; the stalls here are 0.2 s."""
+"""The companion's stale-telemetry limit (default 0.5 s of wall time): on a loaded machine the first frames of a
+flight can take that long (a companion process loading its compiled kernels, the SITL building the vehicle at
+arming), and the companion would hold on the ground before the test starts; the stalls here are 0.2 s."""
 ACC_TOL_M_S2 = 1e-3
 """The log rounds the targets (``flightlog.LOG_DIGITS``)."""
 SCENARIO = """extends = "case1"
