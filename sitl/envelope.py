@@ -9,7 +9,8 @@ and acceleration, this module turns what GUIDED was told into what the autopilot
   target held now (``continuous``), is handed to the autopilot unchanged: nominal streams pass bit for bit.
 - ``follow``: otherwise a follower state moves towards the command (a position, a velocity, or an acceleration
   to integrate) with its speed clamped by ``limit_velocity`` (stopping distance v^2 / 2a to each fence edge) and
-  its acceleration bounded, one step of ``dt_s`` at a time, until the command is admissible and reached again.
+  its acceleration bounded, one step of ``dt_s`` at a time, until the command is admissible and reached again;
+  it closes on a position horizontally at most at the navigation speed (ArduCopter's WPNAV_SPEED).
 
 Fence (ArduPilot's FENCE_TYPE bits): ALT_MAX ceiling, CIRCLE radius about home, POLYGON (here this SITL's box
 north/east of home), ALT_MIN floor. The ground (z = 0 at home: the physics has no ground model) is always a
@@ -77,6 +78,11 @@ class Envelope:
     accel_z_m_s2: float
     tilt_accel_m_s2: float
     """Largest horizontal acceleration a target may carry: g tan(tilt limit)."""
+    nav_xy_m_s: float = math.inf
+    """Largest horizontal speed at which the follower closes on a position command (WPNAV_SPEED; a command's own
+    velocity is added on top). Vertically it closes at up to ``speed_max_m_s``: a companion's hold after a stall
+    (a target at its last known height) must be reached within its 2 m / 1 s tolerance, which WPNAV_SPEED_DN's
+    1.5 m/s could not do from a take-off to 3 m."""
 
     def floor_m(self) -> float:
         if self.fence_type & FENCE_ALT_MIN:
@@ -196,7 +202,7 @@ def desired_velocity(env: Envelope, track: Track, kind: int, pos: Vec3, vel: Vec
     ex, ey, ez = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
     a_xy, a_z = env.accel_xy_m_s2 * STOP_DECEL_RATIO, env.accel_z_m_s2 * STOP_DECEL_RATIO
     exy = _hyp(ex, ey)
-    sxy = _toward(exy, POS_GAIN_1_S, a_xy) / exy if exy > 0.0 else 0.0
+    sxy = min(_toward(exy, POS_GAIN_1_S, a_xy), env.nav_xy_m_s) / exy if exy > 0.0 else 0.0
     return vel[0] + ex * sxy, vel[1] + ey * sxy, vel[2] + _toward(ez, POS_GAIN_1_S, a_z)
 
 

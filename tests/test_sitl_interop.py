@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from conftest import free_udp_port
@@ -275,3 +276,216 @@ def test_mavproxy_param_list_after_ftp_nak(start_sitl, tmp_path: Path) -> None:
     sitl.terminate()
     summary, _ = sitl.communicate(timeout=10)
     assert "FTP requests refused" in summary
+
+
+# ------------------------------------------------------------------ the vehicle users fly: goto, missions, AUTO
+HOME_LAT_DEG, HOME_LON_DEG = -22.0, -47.9
+"""The SITL's default home (SIM_OPOS_LAT/LNG)."""
+MISSIONS = sorted((Path(__file__).resolve().parents[1] / "flightcore" / "missions").glob("*.waypoints"))
+FLIGHT_TIMEOUT_S = 240.0
+"""Wall-clock dead-man of a whole flight (a loaded 2-core machine runs the SITL far slower than --speedup)."""
+AGAIN_S = 5.0
+"""A MAVProxy command whose effect has not shown after this long (wall) is typed again (a loaded MAVProxy may
+still be busy with its parameter download)."""
+
+
+def _north_east_m(lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    from flightcore.frames import latlon_to_ne
+
+    return latlon_to_ne(lat_deg, lon_deg, HOME_LAT_DEG, HOME_LON_DEG)
+
+
+def _nav_items(path: Path) -> tuple[list[int], int, tuple[float, float]]:
+    """(the indices of the navigation items, the number of items, where it lands: north, east of home, m) of a
+    QGC WPL 110 file whose last navigation item is a NAV_LAND (at the last position given before it if it has
+    none)."""
+    rows = [line.split("\t") for line in path.read_text().splitlines()[1:] if line.strip()]
+    nav = {M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_LOITER_TURNS,
+           M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_RETURN_TO_LAUNCH}  # fmt: skip
+    nav_rows = [r for r in rows[1:] if int(r[3]) in nav]
+    assert int(nav_rows[-1][3]) == M.MAV_CMD_NAV_LAND
+    placed = [r for r in nav_rows if (float(r[8]), float(r[9])) != (0.0, 0.0)]
+    return [int(r[0]) for r in nav_rows], len(rows), _north_east_m(float(placed[-1][8]), float(placed[-1][9]))
+
+
+class _Watch:
+    """A pymavlink client on its own SITL link that keeps what a test checks: MISSION_ITEM_REACHED, MISSION_CURRENT,
+    positions, arming."""
+
+    def __init__(self, client: MavClient) -> None:
+        self.c = client
+        self.reached: list[int] = []
+        self.current: list[int] = []
+        self.armed_seen = False
+        self.armed = False
+        self.max_speed_m_s = 0.0
+        self.pos: Any = None
+        self.mode: int | None = None
+
+    def pump(self, timeout_s: float = 0.2) -> None:
+        for m in self.c.poll(timeout_s):
+            t = m.get_type()
+            if t == "MISSION_ITEM_REACHED" and (not self.reached or self.reached[-1] != m.seq):
+                self.reached.append(m.seq)
+            elif t == "MISSION_CURRENT" and (not self.current or self.current[-1] != m.seq):
+                self.current.append(m.seq)
+            elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
+                self.mode = m.custom_mode
+                self.armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.armed_seen |= self.armed
+            elif t == "GLOBAL_POSITION_INT":
+                self.pos = m
+                self.max_speed_m_s = max(self.max_speed_m_s, math.hypot(m.vx, m.vy) / 100.0)
+
+    def until(self, cond, what: str, timeout_s: float = FLIGHT_TIMEOUT_S, again=None) -> None:
+        """Pump until ``cond()``; ``again()`` (a command typed again, as a user would) every ``AGAIN_S`` meanwhile."""
+        deadline = time.monotonic() + timeout_s
+        next_again = time.monotonic() + AGAIN_S
+        while not cond():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}; reached {self.reached}"
+            if again is not None and time.monotonic() > next_again:
+                again()
+                next_again = time.monotonic() + AGAIN_S
+            self.pump()
+
+
+@pytest.mark.skipif(_mavproxy_missing() is not None, reason=str(_mavproxy_missing()))
+@pytest.mark.parametrize("mission", MISSIONS, ids=lambda p: p.name)
+def test_mavproxy_flies_each_shipped_mission_in_auto(start_sitl, tmp_path: Path, mission: Path) -> None:
+    """As a MAVProxy user flies ArduCopter: ``wp load FILE``, ``mode guided``, ``arm throttle``, ``takeoff 10``,
+    ``mode auto``; the vehicle reaches every navigation item (MISSION_ITEM_REACHED each, in order), lands on the
+    mission's NAV_LAND (where the mission last placed it) and disarms."""
+    gcs_port, check_port = free_udp_port(), free_udp_port()
+    start_sitl("--speedup", "10", "--out", f"udpout:127.0.0.1:{gcs_port}", "--out", f"udpout:127.0.0.1:{check_port}")
+    nav, count, land_ne = _nav_items(mission)
+    mp = _start_mavproxy(gcs_port, tmp_path, "link,wp,param,arm,mode,misc,cmdlong")
+    out = _Lines(mp.stdout)
+
+    def say(cmd: str) -> None:
+        assert mp.stdin is not None
+        mp.stdin.write(cmd + "\n")
+        mp.stdin.flush()
+
+    try:
+        with MavClient(check_port) as check:
+            assert check.wait_heartbeat(10) is not None
+            w = _Watch(check)
+            out.expect(r"Detected vehicle 1:1|online system 1")
+            say(f"wp load {mission}")
+            out.expect(rf"Loaded {count} waypoints in", 60)  # the last item sent
+
+            def stored() -> bool:
+                check.send(M.MAVLink_mission_request_list_message(1, 1, 0))
+                got = check.recv_match("MISSION_COUNT", timeout_s=2)
+                return got is not None and got.count == count
+
+            w.until(stored, "the mission stored", 30)
+            steps = (("mode guided", lambda: w.mode == M.COPTER_MODE_GUIDED, "GUIDED"),
+                     ("arm throttle", lambda: w.armed, "armed"),
+                     ("takeoff 10", lambda: w.pos is not None and w.pos.relative_alt > 9500, "10 m up"),
+                     ("mode auto", lambda: w.mode == M.COPTER_MODE_AUTO, "AUTO"))  # fmt: skip
+            for cmd, done, what in steps:
+                say(cmd)
+                w.until(done, what, again=lambda cmd=cmd: say(cmd))
+            w.until(lambda: w.armed_seen and not w.armed, "the landing and disarm")
+            say("exit")
+    finally:
+        _stop_mavproxy(mp)
+    assert [s for s in w.reached if s in nav] == nav, (w.reached, nav)
+    assert w.current[-1] == nav[-1] and w.reached == sorted(w.reached)
+    north, east = _north_east_m(w.pos.lat / 1e7, w.pos.lon / 1e7)
+    assert math.dist((north, east), land_ne) < 1.0 and abs(w.pos.relative_alt) < 200, (north, east, w.pos)
+
+
+@pytest.mark.skipif(_mavsdk_missing() is not None, reason=str(_mavsdk_missing()))
+def test_mavsdk_goto_location_flies_there_at_wpnav_speed(start_sitl) -> None:
+    """MAVSDK's ``action.goto_location`` (GUIDED, then MAV_CMD_DO_REPOSITION in COMMAND_INT, altitude above mean
+    sea level) takes the vehicle 30 m north and 2 m up; WPNAV_SPEED (set to 3 m/s) bounds the move."""
+    sdk_port, ctl_port = free_udp_port(), free_udp_port()
+    start_sitl("--speedup", "5", "--out", f"udpout:127.0.0.1:{sdk_port}", "--out", f"udpout:127.0.0.1:{ctl_port}")
+    from flightcore.frames import ne_to_latlon
+
+    lat, lon = ne_to_latlon(30.0, 0.0, HOME_LAT_DEG, HOME_LON_DEG)
+
+    async def run() -> None:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{sdk_port}")
+            system = await sdk.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            action, tel = ActionAsync(system), TelemetryAsync(system)
+            with MavClient(ctl_port) as ctl:
+                assert ctl.wait_heartbeat(10) is not None
+                assert ctl.param_set("WPNAV_SPEED", 300.0).param_value == 300.0
+                await until(tel.subscribe_health(), lambda h: h.is_armable)
+                await action.set_takeoff_altitude(10.0)
+                await action.arm()
+                await action.takeoff()
+                await until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 9.5, 60)
+                await action.goto_location(lat, lon, 12.0, float("nan"))  # home is at 0 m above sea level
+                w = _Watch(ctl)
+                w.until(lambda: w.pos is not None and abs(_north_east_m(w.pos.lat / 1e7, w.pos.lon / 1e7)[0] - 30.0)
+                        < 0.3 and abs(w.pos.relative_alt - 12000) < 300, "the vehicle over the goto point")  # fmt: skip
+                assert 2.0 < w.max_speed_m_s <= 3.0 * 1.05, w.max_speed_m_s
+                assert ctl.latest["HEARTBEAT"].custom_mode == M.COPTER_MODE_GUIDED
+
+    asyncio.run(run())
+
+
+@pytest.mark.skipif(_mavsdk_missing() is not None, reason=str(_mavsdk_missing()))
+def test_mavsdk_uploads_and_starts_a_mission_then_returns_to_launch(start_sitl) -> None:
+    """MAVSDK's mission plugin: an upload (ArduPilot keeps item 0 as home, so the plan starts with a dummy item at
+    home, as ArduPilot users of MAVSDK do), take-off, ``start_mission`` (AUTO): both waypoints reached
+    (MISSION_ITEM_REACHED, and MAVSDK's progress says finished); then ``return_to_launch``: RTL lands at home and
+    disarms."""
+    sdk_port, ctl_port = free_udp_port(), free_udp_port()
+    start_sitl("--speedup", "5", "--out", f"udpout:127.0.0.1:{sdk_port}", "--out", f"udpout:127.0.0.1:{ctl_port}")
+    from flightcore.frames import ne_to_latlon
+
+    a, b = ne_to_latlon(20.0, 0.0, HOME_LAT_DEG, HOME_LON_DEG), ne_to_latlon(20.0, 15.0, HOME_LAT_DEG, HOME_LON_DEG)
+
+    async def run() -> None:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        def item(lat_lon: tuple[float, float], alt_m: float, speed: float | None = None) -> MissionItem:
+            return MissionItem(latitude_deg=lat_lon[0], longitude_deg=lat_lon[1], relative_altitude_m=alt_m,
+                               speed_m_s=speed, is_fly_through=False, acceptance_radius_m=1.0)  # fmt: skip
+
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{sdk_port}")
+            system = await sdk.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            action, mission, tel = ActionAsync(system), MissionAsync(system), TelemetryAsync(system)
+            with MavClient(ctl_port) as ctl:
+                assert ctl.wait_heartbeat(10) is not None
+                for name, value in (("LAND_SPEED", 150.0), ("RTL_ALT", 1200.0), ("RTL_LOIT_TIME", 1000.0)):
+                    assert ctl.param_set(name, value).param_value == value
+                w = _Watch(ctl)
+                plan = MissionPlan([item((HOME_LAT_DEG, HOME_LON_DEG), 10.0), item(a, 10.0, speed=4.0), item(b, 12.0)])
+                await mission.upload_mission(plan)
+                await until(tel.subscribe_health(), lambda h: h.is_armable)
+                await action.set_takeoff_altitude(10.0)
+                await action.arm()
+                await action.takeoff()
+                await until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 9.5, 60)
+                await mission.start_mission()
+                await until(mission.subscribe_mission_progress(), lambda p: p.current == p.total, FLIGHT_TIMEOUT_S)
+                assert await mission.is_mission_finished()
+                w.until(lambda: 3 in w.reached, "MISSION_ITEM_REACHED of the last waypoint")
+                north, east = _north_east_m(w.pos.lat / 1e7, w.pos.lon / 1e7)
+                assert math.hypot(north - 20.0, east - 15.0) < 1.0 and abs(w.pos.relative_alt - 12000) < 500
+                await action.return_to_launch()
+                w.until(lambda: not w.armed and w.armed_seen, "RTL's landing and disarm")
+                north, east = _north_east_m(w.pos.lat / 1e7, w.pos.lon / 1e7)
+                assert math.hypot(north, east) < 1.0 and abs(w.pos.relative_alt) < 200
+            assert w.reached[:3] == [1, 2, 3], w.reached  # waypoint A, its DO_CHANGE_SPEED, waypoint B
+
+    asyncio.run(run())

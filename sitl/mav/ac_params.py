@@ -3,7 +3,8 @@ the scenario flies it (``[autopilot] kind = "arducopter"``).
 
 Every field of ``sitl.arducopter_params.ArduCopterParams`` is a parameter of the same name, bounds and unit
 (ArduPilot's); a change applies to the running controller at once (``sitl.autopilots.retune``) and to every later
-arming. WPNAV_SPEED_UP is then both the take-off climb rate (as before) and the shaping limit of climbs.
+arming. WPNAV_SPEED_UP is then both the take-off climb rate (as before) and the shaping limit of climbs; WPNAV_SPEED,
+WPNAV_SPEED_UP and WPNAV_SPEED_DN are also the speeds of the flight layer's position moves (one parameter each).
 """
 
 from __future__ import annotations
@@ -17,7 +18,11 @@ from sitl.params import Scenario
 
 AC_PATH = "scenario.autopilot.arducopter."
 _INT_TYPES = {"ANGLE_MAX": P.INT16, "ATC_RATE_FF_ENAB": P.INT8, "MOT_HOVER_LEARN": P.INT8}
-SHARED = {"WPNAV_SPEED_UP": "config.wpnav_speed_up_cm_s"}
+SHARED = {
+    "WPNAV_SPEED_UP": "config.wpnav_speed_up_cm_s",
+    "WPNAV_SPEED": "config.wpnav_speed_cm_s",
+    "WPNAV_SPEED_DN": "config.wpnav_speed_dn_cm_s",
+}
 """ArduCopter parameters that a flight setting already had: set together, read from the autopilot's."""
 
 

@@ -8,12 +8,15 @@ default), so a second ground station can fight a companion target for target. Th
 - the first system that, in GUIDED, has a mode change to GUIDED, an arming, a take-off or a target accepted
   *claims* GUIDED; the claim ends when the mode changes (whoever changes it, the vehicle's own failsafes too)
   or the vehicle disarms;
-- while the claim holds, GUIDED targets (SET_POSITION_TARGET_LOCAL_NED) and the mode/arm commands (SET_MODE,
-  COMMAND_LONG/INT DO_SET_MODE, COMPONENT_ARM_DISARM, NAV_TAKEOFF, NAV_LAND) of every other system id are
-  refused: a COMMAND_ACK ``MAV_RESULT_DENIED`` where the message has one, and a STATUSTEXT at most once a second;
+- while the claim holds, GUIDED targets (SET_POSITION_TARGET_LOCAL_NED and _GLOBAL_INT) and the mode, arm and
+  GUIDED commands (SET_MODE, COMMAND_LONG/INT DO_SET_MODE, COMPONENT_ARM_DISARM, NAV_TAKEOFF, NAV_LAND,
+  NAV_RETURN_TO_LAUNCH, NAV_LOITER_UNLIM, MISSION_START, DO_REPOSITION, DO_CHANGE_SPEED, CONDITION_YAW) of every
+  other system id are refused: a COMMAND_ACK ``MAV_RESULT_DENIED`` where the message has one, and a STATUSTEXT
+  at most once a second (a MISSION_ITEM "fly to", ``current`` 2, is not checked);
 - except the ground station named by ``SYSID_MYGCS`` (255, ArduPilot's default): it may always take over by a
-  mode change (SET_MODE, DO_SET_MODE, NAV_LAND) or a disarm; the mode change ends the claim (and in GUIDED, the
-  taker holds the new one), so the companion's targets are refused from then on (and ignored outside GUIDED).
+  mode change (SET_MODE, DO_SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_LOITER_UNLIM, MISSION_START) or a
+  disarm; the mode change ends the claim (and in GUIDED, the taker holds the new one), so the companion's targets
+  are refused from then on (and ignored outside GUIDED).
 
 Pure logic on the sender's system id and the vehicle's mode and arming; ``epoch`` (bumped by ``Copter`` on
 each mode change and disarm) tells a claim that outlived its GUIDED session.
@@ -32,13 +35,21 @@ LOCKED_COMMANDS = frozenset(
         mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
         mavlink.MAV_CMD_NAV_TAKEOFF,
         mavlink.MAV_CMD_NAV_LAND,
+        mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+        mavlink.MAV_CMD_MISSION_START,
+        mavlink.MAV_CMD_DO_REPOSITION,
+        mavlink.MAV_CMD_DO_CHANGE_SPEED,
+        mavlink.MAV_CMD_CONDITION_YAW,
     }
 )
 """Commands that only the commander (or ``SYSID_MYGCS``, for a take-over) may send while GUIDED is claimed."""
 TAKEOVER_COMMANDS = frozenset(
-    {mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_COMPONENT_ARM_DISARM}
-)
-"""What ``SYSID_MYGCS`` may always send: a mode change, LAND, arm/disarm (in the air a disarm needs force)."""
+    {mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+     mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_MISSION_START}
+)  # fmt: skip
+"""What ``SYSID_MYGCS`` may always send: a mode change (LAND, RTL, LOITER, AUTO by MISSION_START too), arm/disarm
+(in the air a disarm needs force)."""
 SET_MODE_MESSAGE = mavlink.MAVLINK_MSG_ID_SET_MODE
 """SET_MODE counts as a mode command (acked with this id as the command)."""
 TARGET = -1

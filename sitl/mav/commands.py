@@ -1,9 +1,12 @@
-"""Command dispatch: COMMAND_LONG/INT, SET_MODE, REQUEST_DATA_STREAM, SET_POSITION_TARGET_LOCAL_NED, TIMESYNC.
+"""Command dispatch: COMMAND_LONG/INT, SET_MODE, REQUEST_DATA_STREAM, SET_POSITION_TARGET_LOCAL_NED/GLOBAL_INT,
+TIMESYNC.
 
 Each message is turned into a call on the ``Copter`` (flight logic) or on the link's stream schedule, and
 answered as ArduCopter answers it: a COMMAND_ACK to the sender's link (SET_MODE acked with command = 11, its
 message id), then any reply message (MESSAGE_INTERVAL, a requested message). Commands not listed are
-``MAV_RESULT_UNSUPPORTED``. The link's ``state.streams`` is its ``StreamSchedule``.
+``MAV_RESULT_UNSUPPORTED``. The link's ``state.streams`` is its ``StreamSchedule``. A COMMAND_LONG carrying a
+location (DO_REPOSITION) is read as ArduPilot converts it to a COMMAND_INT: latitude/longitude in degrees in
+params 5/6, the altitude in param 7 in MAV_FRAME_GLOBAL (above mean sea level).
 """
 
 from __future__ import annotations
@@ -15,8 +18,9 @@ from typing import Any
 from flightcore.wire import mavlink
 from flightcore.wire.protocol import FORCE_MAGIC
 from sitl.mav.commander import LOCKED_COMMANDS, SET_MODE_MESSAGE, TARGET, CommanderLock
-from sitl.mav.copter import GUIDED, SEV_WARNING, Copter
-from sitl.mav.guided import GuidedTarget, TargetResult
+from sitl.mav.copter import GUIDED, LOITER, RTL, SEV_WARNING, Copter
+from sitl.mav.geo import DEG_E7, Location
+from sitl.mav.guided import GuidedTarget, TargetResult, from_global
 from sitl.mav.links import Link
 from sitl.mav.streamrates import DATA_STREAMS
 from sitl.mav.streams import (
@@ -35,6 +39,8 @@ MSG_ID_MAX = 0xFFFF
 """MESSAGE_INTERVAL.message_id is a uint16: larger ids in the interval commands are refused."""
 INT32_MAX = (1 << 31) - 1
 """MESSAGE_INTERVAL.interval_us is an int32."""
+LONG_LOCATION_FRAME = mavlink.MAV_FRAME_GLOBAL
+"""The frame ArduPilot gives a location that came in a COMMAND_LONG (DO_REPOSITION)."""
 
 Handler = Callable[[Link, Any], None]
 
@@ -51,6 +57,7 @@ class CommandHandlers:
     def handlers(self) -> dict[str, Handler]:
         return {
             "SET_POSITION_TARGET_LOCAL_NED": self.on_set_position_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self.on_set_position_target_global,
             "COMMAND_LONG": self.on_command_long,
             "COMMAND_INT": self.on_command_int,
             "SET_MODE": self.on_set_mode,
@@ -91,6 +98,14 @@ class CommandHandlers:
         if result == TargetResult.APPLIED:
             self._accepted(m)
 
+    def on_set_position_target_global(self, link: Link, m: Any) -> None:
+        if not self._allowed(m, TARGET):
+            return
+        g = from_global(m.coordinate_frame, m.type_mask, m.lat_int, m.lon_int, m.alt, (m.vx, m.vy, m.vz),
+                        (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate, self.copter.params.config)  # fmt: skip
+        if self.copter.guided_target(g) == TargetResult.APPLIED:
+            self._accepted(m)
+
     def on_command_long(self, link: Link, m: Any) -> None:
         self.command(link, m, m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7), None)
 
@@ -125,6 +140,21 @@ class CommandHandlers:
                 result = c.request_takeoff(p[6])
         elif cmd == mavlink.MAV_CMD_NAV_LAND:
             result = c.request_land()
+        elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = c.set_mode(RTL)
+        elif cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+            result = c.set_mode(LOITER)
+        elif cmd == mavlink.MAV_CMD_DO_REPOSITION:
+            result = self._reposition(p, frame)
+        elif cmd == mavlink.MAV_CMD_MISSION_START:
+            result = mavlink.MAV_RESULT_DENIED if p[0] or p[1] else c.mission_start()
+        elif cmd == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
+            ok = math.isfinite(p[0]) and c.nav.set_current(round(p[0]))
+            result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_FAILED
+        elif cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            result = c.change_speed(round(p[0]) if math.isfinite(p[0]) else -1, p[1])
+        elif cmd == mavlink.MAV_CMD_CONDITION_YAW:
+            result = c.condition_yaw(p[0], p[1], p[2], p[3])
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self.set_message_interval(link, round(p[0]), p[1])
         elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
@@ -155,6 +185,17 @@ class CommandHandlers:
         link.queue(mavlink.MAVLink_command_ack_message(cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
         if after is not None:
             link.queue(after)
+
+    def _reposition(self, p: tuple[float, ...], frame: int | None) -> int:
+        """DO_REPOSITION: param2 the flags, x/y/z (params 5-7) the location."""
+        change_mode = math.isfinite(p[1]) and round(p[1]) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        if frame is None:  # COMMAND_LONG: degrees, above mean sea level
+            if not (math.isfinite(p[4]) and math.isfinite(p[5])):
+                return mavlink.MAV_RESULT_DENIED
+            loc = Location(LONG_LOCATION_FRAME, round(p[4] * DEG_E7), round(p[5] * DEG_E7), p[6])
+        else:
+            loc = Location(frame, int(p[4]), int(p[5]), p[6])
+        return self.copter.reposition(loc, bool(change_mode))
 
     def set_message_interval(self, link: Link, mid: int, interval_us: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL on this link (0: the default rate, the link's SRn_ one; < 0: off);

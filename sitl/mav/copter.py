@@ -1,32 +1,30 @@
 """ArduCopter's flight logic as MAVLink sees it: modes, arming, takeoff, LAND, GUID_TIMEOUT and failsafes.
 
-The physics has no ground model, so this layer owns the landed state. On the ground (disarmed, armed waiting
-for a takeoff, or landed) the vehicle is not ticked: it rests at its state and the published measurements are
-those of a level vehicle at rest (exact: the sensor models run in flight only). Every arming builds a fresh
-``sitl.sim.Vehicle`` from the current parameters and seed, at rest at the start state (home, z = 0 is the
-ground; the payload hangs below it in the model), so each flight is a reproducible run whose physics time
-starts at the takeoff. A takeoff starts on the next telemetry-frame boundary, so the sensors sample on the
-frame clock. The vehicle is read through its frozen ``VehicleState`` only.
+Every arming builds a fresh ``sitl.sim.Vehicle`` from the current parameters and seed, at rest at the start
+state (home, z = 0 is the ground; the payload hangs below it in the model), so each flight is a reproducible run
+whose physics time starts at the takeoff; the flight itself (take-off climb, stops, LAND's descent, touchdown,
+the physics step) is ``sitl.mav.flight.Flight``'s, the base of ``Copter``.
 
 GUIDED targets are checked by ``sitl.mav.guided`` (refusals counted by reason and reported by a STATUSTEXT at
 most once a second: ArduCopter does not acknowledge SET_POSITION_TARGET_LOCAL_NED) and kept in the flight envelope
-by ``sitl.mav.limiter``; ``sitl.mav.crash`` disarms a crashed vehicle; stops and LAND's entry are
-``sitl.mav.ramp.VelocityRamp``s; touchdown is ``sitl.mav.landing.LandDetector``'s. Failsafes on missing targets:
-GUID_TIMEOUT (ArduCopter's) drops the velocity and acceleration of a target not renewed in time, so the vehicle
-stops and holds; PLD_FS_GUID_TIME (this SITL's) lands a GUIDED flight that had targets once none came for that long.
+by ``sitl.mav.limiter``. Failsafes on missing targets: GUID_TIMEOUT (ArduCopter's) drops the velocity and
+acceleration of a target not renewed in time, so the vehicle stops and holds; PLD_FS_GUID_TIME (this SITL's)
+lands a GUIDED flight that had targets once none came for that long. AUTO, RTL, headings and navigation speeds
+are ``sitl.mav.navigator``'s, whose position targets take the GUIDED path (``nav_target``); the modes and their
+properties are ``sitl.mav.modes``'.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
-from flightcore.records import ZERO3, Target, Telemetry, Vec3
-from flightcore.trajectory import MinJerkLine, min_jerk_duration_s
+from flightcore.frames import world_to_ned
+from flightcore.records import ZERO3
 from flightcore.units import US_PER_S
 from flightcore.wire import mavlink
-from sitl.mav import ground
-from sitl.mav.crash import CRASH_TEXT, CrashCheck
+from flightcore.wire.protocol import MASK_POS, YAW_IGNORE
+from sitl.mav.flight import SEV_CRITICAL, SEV_INFO, SEV_WARNING, Broadcast, Flight, Notify
+from sitl.mav.geo import GLOBAL_FRAMES, RELATIVE_FRAMES, TERRAIN_FRAMES, Location, latlon_valid, to_world
 from sitl.mav.guided import (
     FENCE,
     MALFORMED,
@@ -37,97 +35,49 @@ from sitl.mav.guided import (
     message_problem,
     resolve,
 )
-from sitl.mav.landing import LAND_DETECT_Z_M, LandDetector, Landing
-from sitl.mav.limiter import GuidedLimiter
+from sitl.mav.landing import LAND_DETECT_Z_M
+from sitl.mav.modes import (
+    ARMABLE_MODES,
+    AUTO,
+    AUTO_OPTION_ALLOW_ARMING,
+    BRAKE,
+    GUIDED,
+    LAND,
+    LOITER,
+    MODES,
+    RTL,
+    SPEED_MODES,
+    STABILIZE,
+    TAKEOFF_MODES,
+    mode_name,
+)
 from sitl.mav.params import ParamState
-from sitl.mav.ramp import LAND_ACCEL_Z_M_S2, VelocityRamp
 from sitl.sim import Vehicle
 
-STABILIZE = mavlink.COPTER_MODE_STABILIZE
-GUIDED = mavlink.COPTER_MODE_GUIDED
-LAND = mavlink.COPTER_MODE_LAND
-BRAKE = mavlink.COPTER_MODE_BRAKE
-MODES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LAND: "LAND", BRAKE: "BRAKE"}
-ARMABLE_MODES = frozenset({STABILIZE, GUIDED})
-"""ArduCopter's LAND and BRAKE do not allow arming."""
+__all__ = ["AUTO", "BRAKE", "GUIDED", "LAND", "LOITER", "MODES", "RTL", "SEV_WARNING", "STABILIZE", "Copter"]
 REJECT_TEXT_PERIOD_US = US_PER_S
 """At most one STATUSTEXT per second about rejected SET_POSITION_TARGET_LOCAL_NED messages."""
 RESULT_ACCEPTED, RESULT_FAILED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
-SEV_INFO, SEV_WARNING = mavlink.MAV_SEVERITY_INFO, mavlink.MAV_SEVERITY_WARNING
-SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+RESULT_DENIED = mavlink.MAV_RESULT_DENIED
+SPEED_TYPES = frozenset({mavlink.SPEED_TYPE_AIRSPEED, mavlink.SPEED_TYPE_GROUNDSPEED, mavlink.SPEED_TYPE_CLIMB_SPEED,
+                         mavlink.SPEED_TYPE_DESCENT_SPEED})  # fmt: skip
+FULL_CIRCLE_DEG = 360.0
+UNCHANGED_ALT_FRAMES = RELATIVE_FRAMES | TERRAIN_FRAMES
+"""Frames in which a DO_REPOSITION altitude of 0 means "the current altitude" (ArduPilot then refuses it)."""
 
-Notify = Callable[[int, str], None]
 
+class Copter(Flight):
+    """The simulated ArduCopter: wraps a ``Vehicle`` and drives its target from MAVLink events."""
 
-class Copter:
-    """The simulated ArduCopter: wraps a ``Vehicle`` and drives its GUIDED target from MAVLink events."""
-
-    def __init__(self, params: ParamState, seed: int, notify: Notify) -> None:
-        self.params = params
-        self.seed = seed
-        self.notify = notify
-        self.vehicle = Vehicle(params.scenario, seed)
-        sc = params.scenario
-        self.tick_us = round(US_PER_S / self.vehicle.tick_rate_hz)
-        self.frame_us = round(US_PER_S / sc.sensors.telemetry_rate_hz)
-        self.mode = STABILIZE
-        self.armed = self.flying = False
-        self.flight = 0
-        self.now_us = 0
-        self.offset_us = 0
-        """Boot time (µs) of the vehicle's t = 0: boot_us = round(t_s * 1e6) + offset_us."""
-        self.takeoff: MinJerkLine | None = None
-        self.takeoff_alt_m: float | None = None
-        self.landing_ground_t_s: float | None = None
-        self.shaping: VelocityRamp | None = None
-        """A stop or LAND entry in progress: its target is set every tick until it is done."""
-        self.landed_since_us: int | None = None
-        self.target_kind = TargetKind.NONE
-        self.target_t_s = 0.0
-        self.setpoint_t_s: float | None = None
-        """Vehicle time of the latest valid GUIDED target of this GUIDED flight (None: none yet)."""
+    def __init__(self, params: ParamState, seed: int, notify: Notify, broadcast: Broadcast | None = None) -> None:
+        super().__init__(params, seed, notify, broadcast)
         self.rejections = dict.fromkeys(REJECT_REASONS, 0)
         self.failsafe_lands = 0
-        self.epoch = 0
-        """Bumped on every mode change and disarm: a GUIDED claim (``sitl.mav.commander``) lasts one epoch."""
-        self._takeoff_yaw = 0.0
-        self._ground_pose = (0.0, 0.0, 0.0, 0.0)
-        self._land_detector = LandDetector()
         self._last_reject_text_us = -REJECT_TEXT_PERIOD_US
-        self.limiter = GuidedLimiter(self.tick_us / US_PER_S)  # the envelope between client targets and autopilot
-        self.crash_check = CrashCheck()
-        self.crash_reason: str | None = None  # why this flight crashed (None: it did not)
-
-    # ----------------------------------------------------------------- state seen on MAVLink
-    @property
-    def landed_state(self) -> int:
-        if not self.flying:
-            return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.takeoff is not None:
-            return mavlink.MAV_LANDED_STATE_TAKEOFF
-        if self.mode == LAND:
-            return mavlink.MAV_LANDED_STATE_LANDING
-        return mavlink.MAV_LANDED_STATE_IN_AIR
 
     @property
     def rejected_targets(self) -> int:
         return sum(self.rejections.values())
-
-    def telemetry(self, now_us: int) -> Telemetry:
-        """The published measurements at boot time ``now_us``, sample times in vehicle time.
-
-        ``offset_us`` maps them to boot time; on the ground the samples are taken now.
-        """
-        g = self.params.scenario.plant.body.g_m_s2
-        if not self.flying:
-            t = self.vehicle.t_s
-            self.offset_us = now_us - round(t * US_PER_S)
-            return ground.at_rest(t, t, self._pose(), g)
-        return ground.complete(self.vehicle.telemetry(), self._ground_pose, g)
-
-    def _pose(self) -> ground.Pose:
-        st = self.vehicle.state()
-        return st.pos_m[0], st.pos_m[1], st.pos_m[2], st.yaw_rad
 
     # ----------------------------------------------------------------- commands
     def set_mode(self, mode: int) -> int:
@@ -137,20 +87,35 @@ class Copter:
             return RESULT_FAILED
         if mode == self.mode:
             return RESULT_ACCEPTED
+        if mode == AUTO and self.armed and not self._auto_ok():
+            self.notify(SEV_WARNING, f"Flight mode change failed {mode_name(mode)}")
+            return RESULT_FAILED
+        self.nav.leave(self.mode)
         self.mode = mode
         self.epoch += 1
         self.setpoint_t_s = None
+        self.landing = False
+        self.takeoff_alt_m = None
         if self.flying:
             self.takeoff = None
-            self.takeoff_alt_m = None
             if mode == LAND:
                 self._begin_land()
-            else:  # GUIDED / BRAKE stop and hold; STABILIZE with centred sticks (no RC here) holds too
+            else:  # stop and hold; STABILIZE with centred sticks (no RC here) too; AUTO and RTL then navigate
                 self._hold_here()
-        elif mode == LAND and self.armed:
-            self.takeoff_alt_m = None
+        elif mode in (LAND, RTL) and self.armed:
             self._disarm_now("Disarming motors")
+        self.nav.enter(mode)
         return RESULT_ACCEPTED
+
+    def _auto_ok(self) -> bool:
+        """ArduCopter's ``ModeAuto::init`` when armed: a mission, and on the ground one that starts with a take-off."""
+        mission = self.nav.mission
+        if mission.total == 0:
+            return False
+        if not self.flying and not mission.starts_with_takeoff():
+            self.notify(SEV_CRITICAL, "Auto: Missing Takeoff Cmd")
+            return False
+        return True
 
     def prearm_problems(self) -> list[str]:
         sc = self.params.scenario
@@ -165,7 +130,8 @@ class Copter:
     def arm(self, force: bool = False) -> int:
         if self.armed:
             return RESULT_ACCEPTED
-        if self.mode not in ARMABLE_MODES:
+        in_auto = self.mode == AUTO and self.params.config.auto_options & AUTO_OPTION_ALLOW_ARMING
+        if self.mode not in ARMABLE_MODES and not in_auto:
             self.notify(SEV_CRITICAL, "Arm: Mode not armable")
             return RESULT_FAILED
         problems = [] if force or not self.params.config.arming_check else self.prearm_problems()
@@ -194,20 +160,9 @@ class Copter:
         self._disarm_now("Disarming motors")
         return RESULT_ACCEPTED
 
-    def _disarm_now(self, text: str, severity: int = SEV_INFO) -> None:
-        self.limiter.reset()
-        self.armed = False
-        self.epoch += 1
-        self.flying = False
-        self.shaping = None
-        self.takeoff = None
-        self.takeoff_alt_m = None
-        self.landed_since_us = None
-        self.notify(severity, text)
-
     def request_takeoff(self, alt_m: float) -> int:
         """MAV_CMD_NAV_TAKEOFF (altitude above home, m): ArduCopter's ``do_user_takeoff`` conditions."""
-        if not self.armed or self.flying or self.mode != GUIDED or self.takeoff_alt_m is not None:
+        if not self.armed or self.flying or self.mode not in TAKEOFF_MODES or self.takeoff_alt_m is not None:
             return RESULT_FAILED
         if not math.isfinite(alt_m) or alt_m <= self.vehicle.state().pos_m[2] + LAND_DETECT_Z_M:
             return RESULT_FAILED
@@ -216,7 +171,7 @@ class Copter:
             self.rejections[FENCE] += 1
             self.notify(SEV_WARNING, f"Takeoff: {alt_m:g} m above fence {cfg.fence_alt_max_m:g} m")
             return RESULT_FAILED
-        self.takeoff_alt_m = alt_m
+        self.queue_takeoff(alt_m)
         return RESULT_ACCEPTED
 
     def request_land(self) -> int:
@@ -233,17 +188,13 @@ class Copter:
             return self._reject(problem, hold=problem == MALFORMED)
         if not self.flying:
             return TargetResult.IGNORED  # on the ground GUIDED keeps the vehicle there
-        res = resolve(g, st := self.vehicle.state(), self.params.config)
+        res = resolve(g, self.vehicle.state(), self.params.config)
         if isinstance(res, str):
             return self._reject(res)
-        t = self.vehicle.t_s
-        self.takeoff = None
-        self.takeoff_alt_m = None
-        self.vehicle.set_target(self.limiter.accept(res.target, res.kind, st, self.params))
-        self.shaping = None
-        self.target_kind = res.kind
-        self.target_t_s = t
-        self.setpoint_t_s = t
+        if not g.type_mask & YAW_IGNORE:
+            self.nav.yaw = None  # a heading of the client's ends a CONDITION_YAW
+        self.nav_target(res.target, res.kind)
+        self.setpoint_t_s = self.vehicle.t_s
         return TargetResult.APPLIED
 
     def _reject(self, reason: str, hold: bool = False) -> int:
@@ -256,98 +207,6 @@ class Copter:
             self._last_reject_text_us = self.now_us
             self.notify(SEV_WARNING, f"Guided: bad SET_POSITION_TARGET {reason} ({self.rejected_targets})")
         return TargetResult.REJECTED
-
-    def _hold_here(self) -> None:
-        """Stop where the vehicle is (braking horizontally from its velocity) and hold."""
-        st = self.vehicle.state()
-        self._shape(st.pos_m, st.vel_m_s, ZERO3, None)
-
-    def _shape(self, pos_m: Vec3, vel0_m_s: Vec3, vel1_m_s: Vec3, accel_z_m_s2: float | None) -> None:
-        """Target ``pos_m`` moving at ``vel0_m_s`` now, at ``vel1_m_s`` after a ``VelocityRamp``."""
-        t = self.vehicle.t_s
-        ramp = VelocityRamp.start(t, pos_m, vel0_m_s, vel1_m_s, self.vehicle.state().target_yaw_rad, accel_z_m_s2)
-        self.limiter.reset()
-        self.shaping = None if ramp.done(t) else ramp
-        self.vehicle.set_target(ramp.target(t))
-        self.target_kind = TargetKind.NONE
-        self.landing_ground_t_s = None
-
-    def _begin_land(self) -> None:
-        """LAND here: stop horizontally and ramp the descent rate up to LAND_SPEED."""
-        st = self.vehicle.state()
-        v = self.params.config.land_speed_cm_s / 100.0
-        self._shape(st.pos_m, st.vel_m_s, (0.0, 0.0, -v), LAND_ACCEL_Z_M_S2)
-
-    # ----------------------------------------------------------------- time
-    def _start_flight(self) -> None:
-        veh = self.vehicle
-        st = veh.state()
-        t = veh.t_s
-        self.offset_us = self.now_us - round(t * US_PER_S)
-        alt = self.takeoff_alt_m
-        assert alt is not None
-        self.takeoff_alt_m = None
-        start = st.pos_m
-        v = self.params.config.wpnav_speed_up_cm_s / 100.0
-        self.takeoff = MinJerkLine(
-            t, min_jerk_duration_s(alt - start[2], v), start, (start[0], start[1], alt), "takeoff"
-        )
-        self._takeoff_yaw = st.yaw_rad
-        self._ground_pose = self._pose()
-        veh.reset_attitude_command()
-        self.flying = True
-        self._land_detector.reset()
-        self.flight += 1
-        self.landed_since_us = None
-        self.target_kind = TargetKind.NONE
-        self.setpoint_t_s = None
-        self.shaping = None
-        self.limiter.reset()
-        self.crash_check.reset()
-        self.crash_reason = None
-
-    def step(self, now_us: int) -> None:
-        """One autopilot period starting at boot time ``now_us``: flight logic, then the physics if flying."""
-        self.now_us = now_us
-        if self.takeoff_alt_m is not None and now_us % self.frame_us == 0:
-            self._start_flight()
-        if not self.flying:
-            delay = self.params.config.disarm_delay_s
-            if (
-                self.armed
-                and delay > 0
-                and self.landed_since_us is not None
-                and now_us - self.landed_since_us >= delay * US_PER_S
-                and self.takeoff_alt_m is None
-            ):
-                self._disarm_now("Disarming motors")
-            return
-        veh = self.vehicle
-        t = veh.t_s
-        tk = self.takeoff
-        if tk is not None:
-            pos, vel, acc = tk.state(t)
-            veh.set_target(Target(pos, vel, acc, self._takeoff_yaw))
-            if t >= tk.t0_s + tk.duration_s:
-                self.takeoff = None
-        else:
-            ramp = self.shaping
-            if ramp is not None:
-                veh.set_target(ramp.target(t))
-                if ramp.done(t):
-                    self.shaping = None  # the held target goes on at the ramp's final velocity by itself
-            if self.mode == LAND:
-                self._land_logic(t)
-            else:
-                self._target_timeouts(t)
-            if (limited := self.limiter.tick(veh.state(), self.params, now_us % self.frame_us == 0)) is not None:
-                veh.set_target(limited)  # the envelope limits the client's target
-        veh.tick()
-        self._detect_landing()
-        if self.flying and self.params.config.crash_check and now_us % self.frame_us == 0:
-            self.crash_reason = self.crash_check.update(veh.state())
-            if self.crash_reason is not None:
-                self._disarm_now(CRASH_TEXT, SEV_CRITICAL)
 
     def _target_timeouts(self, t: float) -> None:
         """GUID_TIMEOUT (stop: velocity and acceleration dropped) and PLD_FS_GUID_TIME (LAND)."""
@@ -373,28 +232,56 @@ class Copter:
             self._shape(st.target_pos_m, st.vel_m_s, ZERO3, None)
             self.notify(SEV_INFO, f"Guided: no target for {cfg.guid_timeout_s:g} s, stopping")
 
-    def _land_logic(self, t: float) -> None:
-        """Once LAND's descending target reaches the ground, hold it there (the land detector takes over)."""
-        st = self.vehicle.state()
-        if self.landing_ground_t_s is None and st.target_pos_m[2] <= 0.0:
-            p = st.target.pos_m
-            self.vehicle.set_target(Target((p[0], p[1], 0.0), yaw_rad=st.target_yaw_rad))
-            self.landing_ground_t_s = t
-            self.shaping = None
 
-    def _detect_landing(self) -> None:
-        if self.takeoff is not None:
-            return
-        st = self.vehicle.state()
-        seen = self._land_detector.update(st)
-        if seen == Landing.HARD_TOUCHDOWN:
-            self.notify(SEV_CRITICAL, f"Hard landing at {-st.vel_m_s[2]:.1f} m/s")
-        if seen != Landing.LANDED:
-            return
-        self.flying = False
-        self.landed_since_us = self.now_us + self.tick_us
-        self.landing_ground_t_s = None
-        self.target_kind = TargetKind.NONE
-        self.notify(SEV_INFO, "Land complete")
+    def _touchdown(self) -> None:
+        """LAND disarms at touchdown; AUTO's and RTL's landings end their command (and then disarm)."""
         if self.mode == LAND:
             self._disarm_now("Disarming motors")
+        elif self.mode in (AUTO, RTL):
+            self.nav.touchdown()
+
+    # ----------------------------------------------------------------- global positions, AUTO
+    def reposition(self, loc: Location, change_mode: bool) -> int:
+        """MAV_CMD_DO_REPOSITION as ArduCopter's ``handle_command_int_do_reposition``: outside GUIDED only with
+        MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (the mode then changes to GUIDED), a location that needs the current
+        position filled in (latitude = longitude = 0, or a relative altitude 0) is refused, and the target takes
+        the path of a GUIDED position target (fence, PLD_TGT_JUMP, the envelope's shaped move at WPNAV_SPEED)."""
+        if self.mode != GUIDED and not change_mode:
+            return RESULT_DENIED
+        if loc.frame not in GLOBAL_FRAMES or not latlon_valid(loc.lat_e7, loc.lon_e7) or not loc.has_latlon:
+            return RESULT_DENIED
+        if not math.isfinite(loc.alt_m) or (loc.alt_m == 0.0 and loc.frame in UNCHANGED_ALT_FRAMES):
+            return RESULT_DENIED
+        pos = to_world(loc, self.params.config, self.vehicle.state().target_pos_m)
+        g = GuidedTarget(mavlink.MAV_FRAME_LOCAL_NED, MASK_POS, world_to_ned(*pos), ZERO3, ZERO3, 0.0, 0.0)
+        if self.flying and isinstance(resolve(g, self.vehicle.state(), self.params.config), str):
+            return RESULT_FAILED  # checked before the mode changes, as ArduCopter's set_destination
+        if self.mode != GUIDED and self.set_mode(GUIDED) != RESULT_ACCEPTED:
+            return RESULT_FAILED
+        return RESULT_FAILED if self.guided_target(g) == TargetResult.REJECTED else RESULT_ACCEPTED
+
+    def mission_start(self) -> int:
+        """MAV_CMD_MISSION_START: AUTO, the mission (re)started, and an AUTO take-off allowed (auto_armed)."""
+        if self.set_mode(AUTO) != RESULT_ACCEPTED:
+            return RESULT_FAILED
+        self.nav.mission_start()
+        return RESULT_ACCEPTED
+
+    def change_speed(self, kind: int, m_s: float) -> int:
+        """MAV_CMD_DO_CHANGE_SPEED: a speed type and a speed > 0, in the modes that take it (AUTO, GUIDED)."""
+        if not (math.isfinite(m_s) and m_s > 0.0) or kind not in SPEED_TYPES:
+            return RESULT_DENIED
+        if self.mode not in SPEED_MODES:
+            return RESULT_FAILED
+        self.nav.change_speed(kind, m_s)
+        return RESULT_ACCEPTED
+
+    def condition_yaw(self, angle_deg: float, rate_deg_s: float, direction: float, relative: float) -> int:
+        """MAV_CMD_CONDITION_YAW as a command: angle 0..360, relative 0 or 1 (ArduCopter's checks)."""
+        if not (0.0 <= angle_deg <= FULL_CIRCLE_DEG and relative in (0.0, 1.0) and math.isfinite(rate_deg_s)):
+            return RESULT_FAILED
+        if not math.isfinite(direction):
+            return RESULT_FAILED
+        turn = 0 if direction == 0.0 else int(math.copysign(1.0, direction))
+        self.nav.condition_yaw(angle_deg, rate_deg_s, turn, relative > 0.0)
+        return RESULT_ACCEPTED

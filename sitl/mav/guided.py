@@ -27,6 +27,7 @@ from flightcore.wire.protocol import (
     YAW_RATE_IGNORE,
 )
 from sitl.envelope import FENCE_ALT_MAX, FENCE_ALT_MIN, FENCE_CIRCLE, FENCE_POLYGON
+from sitl.mav.geo import GLOBAL_FRAMES, latlon_valid, world_xy, world_z
 from sitl.mav.params import FlightConfig
 from sitl.state import VehicleState
 
@@ -87,6 +88,27 @@ class Accepted:
 
     target: Target
     kind: int
+
+
+BAD_FRAME = -1
+"""The frame given to a global target whose frame or latitude/longitude is unusable (``MALFORMED``: stop)."""
+
+
+def from_global(frame: int, type_mask: int, lat_e7: int, lon_e7: int, alt_m: float, vel: Vec3, acc: Vec3,
+                yaw: float, yaw_rate: float, cfg: FlightConfig) -> GuidedTarget:  # fmt: skip
+    """A SET_POSITION_TARGET_GLOBAL_INT as the LOCAL_NED target it means (position from home, NED), so that it
+    takes the same checks and path. As ArduCopter, a used position needs a global frame (GLOBAL, RELATIVE_ALT,
+    TERRAIN_ALT, _INT or not) and a valid latitude/longitude, else the vehicle stops; velocity and acceleration
+    are NED already."""
+    pos: Vec3 = ZERO3
+    out_frame = mavlink.MAV_FRAME_LOCAL_NED
+    if not type_mask & POS_IGNORE:
+        if frame not in GLOBAL_FRAMES or not latlon_valid(lat_e7, lon_e7):
+            out_frame = BAD_FRAME
+        else:
+            x, y = world_xy(lat_e7, lon_e7, cfg)
+            pos = world_to_ned(x, y, world_z(frame, alt_m, cfg))
+    return GuidedTarget(out_frame, type_mask, pos, vel, acc, yaw, yaw_rate)
 
 
 def _rotate_ne(v: Vec3, yaw_ned: float) -> Vec3:

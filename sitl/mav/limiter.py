@@ -15,16 +15,21 @@ import math
 
 from flightcore.records import ZERO3, Target, Vec3
 from sitl import envelope as E
+from sitl.mav.nav import SpeedOverrides
 from sitl.mav.params import ParamState
 from sitl.state import VehicleState
 
 CM_PER_M = 100.0
+NO_OVERRIDES = SpeedOverrides()
 ACC_SMOOTH_S = 0.02
 """Time constant of the follower's acceleration feed-forward (s)."""
 
 
-def envelope_of(params: ParamState) -> E.Envelope:
-    """The envelope the parameters describe (FENCE_*, PLD_FENCE_* box, PLD_TGT_VMAX, WPNAV_ACCEL*, the tilt)."""
+def envelope_of(params: ParamState, overrides: SpeedOverrides = NO_OVERRIDES) -> E.Envelope:
+    """The envelope the parameters describe (FENCE_*, PLD_FENCE_* box, PLD_TGT_VMAX, WPNAV_ACCEL*, the tilt) with
+    the horizontal navigation speed (WPNAV_SPEED, or DO_CHANGE_SPEED's ``overrides``) for the follower's moves to a
+    position."""
+    nav = overrides.speeds(params.config)
     c, sc = params.config, params.scenario
     ap_params = sc.autopilot  # the scenario's settings (the tilt limit), not the running autopilot
     speed_m_s = c.target_speed_max_m_s
@@ -44,6 +49,7 @@ def envelope_of(params: ParamState) -> E.Envelope:
         accel_xy_m_s2=c.wpnav_accel_cm_s2 / CM_PER_M,
         accel_z_m_s2=c.wpnav_accel_z_cm_s2 / CM_PER_M,
         tilt_accel_m_s2=sc.plant.body.g_m_s2 * math.tan(ap_params.tilt_max_rad),
+        nav_xy_m_s=nav.xy_m_s,
     )
 
 
@@ -64,6 +70,8 @@ class GuidedLimiter:
         """How often the follower took over (0 in a nominal flight)."""
         self._env_for: ParamState | None = None
         self._env: E.Envelope | None = None
+        self.overrides = NO_OVERRIDES
+        """DO_CHANGE_SPEED's navigation speeds in the current mode."""
         self.reset()
 
     def reset(self) -> None:
@@ -74,10 +82,20 @@ class GuidedLimiter:
         self.track: E.Track | None = None
         self._acc: Vec3 = ZERO3
 
+    def set_overrides(self, overrides: SpeedOverrides) -> None:
+        self.overrides, self._env = overrides, None
+
     def envelope(self, params: ParamState) -> E.Envelope:
         if self._env_for is not params or self._env is None:
-            self._env_for, self._env = params, envelope_of(params)
+            self._env_for, self._env = params, envelope_of(params, self.overrides)
         return self._env
+
+    def set_heading(self, yaw_rad: float, yaw_rate_rad_s: float, t_s: float) -> None:
+        """Turn the command being followed to this heading and yaw rate now (a heading slew)."""
+        cmd = self.cmd
+        if cmd is not None:
+            yaw0 = yaw_rad - yaw_rate_rad_s * (t_s - self.cmd_t_s)
+            self.cmd = Target(cmd.pos_m, cmd.vel_m_s, cmd.acc_m_s2, yaw0, yaw_rate_rad_s)
 
     def accept(self, target: Target, kind: int, st: VehicleState, params: ParamState) -> Target:
         """What the autopilot tracks for a client's new ``target`` at ``st.t_s``: the target itself if allowed."""

@@ -93,6 +93,28 @@ class FlightConfig:
     commands while GUIDED is claimed; 0 accepts them from anyone (ArduCopter's default)."""
     gcs_sysid: int = 255
     """ArduPilot's SYSID_MYGCS: the ground station that may always take over by a mode change or a disarm."""
+    wpnav_speed_cm_s: float = 1000.0
+    """WPNAV_SPEED: horizontal speed of a position move (GUIDED position target, DO_REPOSITION, AUTO, RTL)."""
+    wpnav_speed_dn_cm_s: float = 150.0
+    """WPNAV_SPEED_DN: descent speed of AUTO's and RTL's legs (WPNAV_SPEED_UP the climb speed)."""
+    wpnav_jerk_m_s3: float = 1.0
+    """WPNAV_JERK: the jerk of the flight layer's legs (AUTO, RTL: jerk-limited S-curves, as WPNav)."""
+    wpnav_radius_cm: float = 200.0
+    """WPNAV_RADIUS: an AUTO waypoint is reached once the vehicle and its target are this close."""
+    rtl_alt_cm: float = 1500.0
+    """RTL_ALT: RTL climbs to this altitude above home first if it is lower (the fence ceiling caps it)."""
+    rtl_speed_cm_s: float = 0.0
+    """RTL_SPEED: horizontal speed of the return (0: WPNAV_SPEED)."""
+    rtl_loit_time_ms: float = 5000.0
+    """RTL_LOIT_TIME: RTL hovers this long over home before it lands."""
+    auto_options: int = 0
+    """AUTO_OPTIONS bits: 1 arming in AUTO allowed, 2 AUTO takes off without a throttle raise (no RC here)."""
+    wp_yaw_behavior: int = 2
+    """WP_YAW_BEHAVIOR: 0 keep the heading, 1 face the next waypoint, 2 as 1 except in RTL, 3 as 1."""
+    circle_rate_deg_s: float = 20.0
+    """CIRCLE_RATE: the largest turn rate of NAV_LOITER_TURNS (deg/s)."""
+    circle_radius_cm: float = 1000.0
+    """CIRCLE_RADIUS: the radius of a NAV_LOITER_TURNS whose radius is 0."""
 
 
 @dataclass(frozen=True)
@@ -212,7 +234,23 @@ PARAMS: tuple[ParamSpec, ...] = tuple(
             ),
             _spec("SIM_UAV_MASS", _PL + "body.mass_kg", 0.1, 50.0, "kg", "quadrotor mass (without payload)"),
             _spec("SIM_VEL_NOISE", _SN + "velocity.noise_std", 0.0, 10.0, "m/s", "velocity noise std", AT_ARM),
-            _spec("WPNAV_SPEED_UP", "config.wpnav_speed_up_cm_s", 10, 1000, "cm/s", "takeoff climb speed"),
+            _spec("WPNAV_SPEED_UP", "config.wpnav_speed_up_cm_s", 10, 1000, "cm/s",
+                  "takeoff climb speed, and climb speed of AUTO and RTL legs"),
+            _spec("WPNAV_SPEED", "config.wpnav_speed_cm_s", 20, 2000, "cm/s", "horizontal speed of position moves"),
+            _spec("WPNAV_SPEED_DN", "config.wpnav_speed_dn_cm_s", 10, 500, "cm/s", "AUTO and RTL descent speed"),
+            _spec("WPNAV_JERK", "config.wpnav_jerk_m_s3", 1, 20, "m/s/s/s", "jerk of AUTO and RTL legs"),
+            _spec("WPNAV_RADIUS", "config.wpnav_radius_cm", 5, 1000, "cm", "AUTO waypoint acceptance radius"),
+            _spec("RTL_ALT", "config.rtl_alt_cm", 30, 300000, "cm", "RTL return altitude above home (minimum)"),
+            _spec("RTL_SPEED", "config.rtl_speed_cm_s", 0, 2000, "cm/s", "RTL return speed (0: WPNAV_SPEED)"),
+            _spec("RTL_LOIT_TIME", "config.rtl_loit_time_ms", 0, 60000, "ms", "RTL hover over home before landing",
+                  ptype=INT32),
+            _spec("AUTO_OPTIONS", "config.auto_options", 0, 3, "", "1: arm in AUTO, 2: AUTO takeoff without throttle",
+                  ptype=INT32),
+            _spec("WP_YAW_BEHAVIOR", "config.wp_yaw_behavior", 0, 3, "",
+                  "0 keep heading, 1 face next waypoint, 2 as 1 but not in RTL", ptype=INT8),
+            _spec("CIRCLE_RATE", "config.circle_rate_deg_s", -90, 90, "deg/s", "NAV_LOITER_TURNS largest turn rate"),
+            _spec("CIRCLE_RADIUS", "config.circle_radius_cm", 0, 200000, "cm",
+                  "NAV_LOITER_TURNS radius when the item's is 0"),
             _spec("FENCE_ENABLE", "config.fence_enable", 0, 1, "", "fence on (targets kept inside it) or off (0)",
                   ptype=INT8),
             _spec("FENCE_TYPE", "config.fence_type", 0, 15, "", "fence bits: 1 ceiling, 2 circle, 4 box, 8 floor",

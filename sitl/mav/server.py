@@ -87,7 +87,8 @@ class SitlServer:
     def __init__(self, opts: ServerOptions, log: Callable[[str], None] | None = None) -> None:
         self.opts = opts
         self.log = log or (lambda _s: None)
-        self.copter = Copter(P.ParamState(opts.scenario, opts.config), opts.seed, self._notify)
+        self.copter = Copter(P.ParamState(opts.scenario, opts.config), opts.seed, self._notify,
+                             lambda msg: self._broadcast(msg))  # fmt: skip
         self.builder = MessageBuilder(self.copter)
         self.now_us = 0
         self.stop = False
@@ -132,7 +133,7 @@ class SitlServer:
             lambda: self.stop,
             repeat=self._repeat_frame,
         )
-        mission_handlers = MissionHandlers()
+        mission_handlers = MissionHandlers(self.copter.nav)
         self.missions = mission_handlers.missions
         self.ftp = FtpHandlers()
         self.commands = CommandHandlers(self.copter, self.builder, lambda: self.now_us)

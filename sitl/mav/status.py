@@ -6,7 +6,7 @@ SYS_STATUS bits, as ArduCopter sets them for what this SITL has (no compass, no 
   estimate), motor outputs, battery (unhealthy once the charge state is CRITICAL), and the angular-rate and
   attitude controllers;
 - the position controllers (yaw position, altitude, horizontal position) present and healthy, enabled in the
-  modes that use them (GUIDED, LAND, BRAKE; not STABILIZE);
+  modes that use them (AUTO, GUIDED, LOITER, RTL, LAND, BRAKE; not STABILIZE);
 - MAV_SYS_STATUS_PREARM_CHECK present and enabled, healthy when the pre-arm checks pass (``Copter.prearm_problems``,
   or ARMING_CHECK = 0): what MAVSDK reports as ``is_armable`` and QGroundControl as "Ready To Fly". As in
   ArduCopter the mode is not a pre-arm check (arming in LAND is refused with ``Arm: Mode not armable``).
@@ -17,7 +17,8 @@ from __future__ import annotations
 from typing import Any
 
 from flightcore.wire import mavlink
-from sitl.mav.copter import BRAKE, GUIDED, LAND, Copter
+from sitl.mav.copter import Copter
+from sitl.mav.modes import POSITION_MODES
 from sitl.mav.power import LOW_REMAINING, Battery
 
 SENSORS_ALWAYS = (
@@ -34,7 +35,6 @@ POSITION_CONTROL = (
     | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
     | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 )
-POSITION_MODES = frozenset({GUIDED, LAND, BRAKE})
 BATTERY = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 PRESENT = SENSORS_ALWAYS | POSITION_CONTROL | BATTERY | PREARM

@@ -32,6 +32,7 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
         mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
         mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+        mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
     ),
     mavlink.MAV_DATA_STREAM_RC_CHANNELS: (),
     mavlink.MAV_DATA_STREAM_POSITION: (
@@ -40,7 +41,11 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
     ),
     mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET),
     mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
-    mavlink.MAV_DATA_STREAM_EXTRA3: (ID_SYSTEM_TIME, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (
+        ID_SYSTEM_TIME,
+        mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+        mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+    ),
 }
 """REQUEST_DATA_STREAM groups (ArduCopter's SRn_ groups, with this SITL's messages; no RC here)."""
 DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(i for g in DATA_STREAMS.values() for i in g)

@@ -21,7 +21,8 @@ from flightcore.frames import body_flu_to_frd, euler_world_to_ned, ne_to_latlon,
 from flightcore.records import Telemetry
 from flightcore.wire import mavlink
 from flightcore.wire.framing import PayloadPacker
-from sitl.mav.copter import BRAKE, GUIDED, Copter
+from sitl.mav.copter import Copter
+from sitl.mav.modes import GUIDED_FLAG_MODES
 from sitl.mav.power import Battery
 from sitl.mav.status import StatusBuilder
 from sitl.mav.streamrates import DATA_STREAMS
@@ -44,13 +45,14 @@ ATT_TARGET_RATES_IGNORED = (
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
 )
-"""What this SITL really implements (no SET_ATTITUDE_TARGET, no global-frame targets, no terrain, no FTP)."""
+"""What this SITL really implements (no SET_ATTITUDE_TARGET, no terrain, no FTP)."""
 FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
 """Reported as ArduCopter 4.5.0: the behaviour modelled is that of ArduCopter 4.5's GUIDED mode."""
 
@@ -70,11 +72,26 @@ ID_HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 ID_EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ID_AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 ID_BATTERY_STATUS = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
+ID_MISSION_CURRENT = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
+ID_EKF_STATUS_REPORT = mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT
+ID_GPS_GLOBAL_ORIGIN = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+EKF_HEALTHY = (
+    mavlink.EKF_ATTITUDE
+    | mavlink.EKF_VELOCITY_HORIZ
+    | mavlink.EKF_VELOCITY_VERT
+    | mavlink.EKF_POS_HORIZ_REL
+    | mavlink.EKF_POS_HORIZ_ABS
+    | mavlink.EKF_POS_VERT_ABS
+    | mavlink.EKF_PRED_POS_HORIZ_REL
+    | mavlink.EKF_PRED_POS_HORIZ_ABS
+)
+"""EKF_STATUS_REPORT.flags of ArduPilot's EKF3 with a good GPS: no EKF is simulated (the autopilot reads the state
+directly), so the estimate is always healthy and its variances (innovation test ratios) are 0."""
 
 STREAMABLE = frozenset({*DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL], ID_TIMESYNC, ID_HOME_POSITION})
 """Messages that MAV_CMD_SET_MESSAGE_INTERVAL accepts (HEARTBEAT is always 1 Hz); the REQUEST_DATA_STREAM groups
 and the SRn_ default rates are ``sitl.mav.streamrates``'s."""
-REQUESTABLE = frozenset({*STREAMABLE, ID_HEARTBEAT, ID_AUTOPILOT_VERSION})
+REQUESTABLE = frozenset({*STREAMABLE, ID_HEARTBEAT, ID_AUTOPILOT_VERSION, ID_GPS_GLOBAL_ORIGIN})
 """Messages that MAV_CMD_REQUEST_MESSAGE sends once."""
 
 
@@ -143,6 +160,9 @@ class MessageBuilder:
             ID_HOME_POSITION: self.home_position,
             ID_EXTENDED_SYS_STATE: self.extended_sys_state,
             ID_AUTOPILOT_VERSION: self.autopilot_version,
+            ID_MISSION_CURRENT: self.mission_current,
+            ID_EKF_STATUS_REPORT: self.ekf_status_report,
+            ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
         }
 
     def snapshot(self, now_us: int) -> Snapshot:
@@ -170,7 +190,7 @@ class MessageBuilder:
             | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
             | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         )
-        if c.mode in (GUIDED, BRAKE):
+        if c.mode in GUIDED_FLAG_MODES:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         if c.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -312,6 +332,17 @@ class MessageBuilder:
 
     def extended_sys_state(self, snap: Snapshot) -> Any:
         return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, self.copter.landed_state)
+
+    def ekf_status_report(self, snap: Snapshot) -> Any:
+        return mavlink.MAVLink_ekf_status_report_message(EKF_HEALTHY, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def gps_global_origin(self, snap: Snapshot) -> Any:
+        """The EKF origin: home (the local frame's origin, where every arming puts the vehicle)."""
+        lat, lon, alt, _ = self._global((0.0, 0.0, 0.0))
+        return mavlink.MAVLink_gps_global_origin_message(lat, lon, alt, SIM_EPOCH_UNIX_US + snap.now_us)
+
+    def mission_current(self, snap: Snapshot) -> Any:
+        return self.copter.nav.mission_current()
 
     def autopilot_version(self, snap: Snapshot) -> Any:
         return mavlink.MAVLink_autopilot_version_message(
