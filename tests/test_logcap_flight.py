@@ -75,9 +75,10 @@ def test_the_companion_log_stays_bounded_and_whole(flights: dict[str, tuple[dict
     current = [json.loads(x) for x in _whole_lines(files[-1])]
     assert current[-1]["type"] == "end" and current[-1]["exit_code"] == 0
     uncapped = (flights["uncapped"][1] / "companion.jsonl").read_bytes().splitlines()
-    # the same flight, only less of it kept: the frames it answered, to the one frame by which the landed
-    # vehicle's last frame before the companion's exit may differ between two runs on a loaded machine
-    assert abs(json.loads(uncapped[-1])["frames"] - current[-1]["frames"]) <= 1
+    # the same flight, only less of it kept: the frames it answered with a target, to the one frame by which the
+    # landed vehicle's last frame before the companion's exit may differ between two runs on a loaded machine.
+    # (Not ``frames``: that also counts the real-time frames before lockstep engages, which depend on wall time.)
+    assert abs(json.loads(uncapped[-1])["targets_sent"] - current[-1]["targets_sent"]) <= 1
 
 
 def test_the_truth_log_rotates_whole_and_scores_as_the_uncapped_one(
