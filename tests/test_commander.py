@@ -204,10 +204,6 @@ def test_second_gcs_is_refused_and_the_permitted_gcs_takes_over(procs: Procs) ->
     assert "another system took over" in (procs.tmp / "companion.out").read_text()  # on stderr too
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "fails on the 2026-12-23 machine also on the code of 9705b5f, which passed CI on 2026-12-16: the companion "
-    "never reports the other commander (the SITL logs its targets as limited by the envelope's follower); to be "
-    "found next session"))
 def test_companion_lands_when_the_autopilot_obeys_another_commander(procs: Procs) -> None:
     """An autopilot without the claim (PLD_CMD_LOCK 0, as ArduCopter by default) obeys system 250's targets;
     the companion sees a held target it did not send, warns, lands at once and exits 6 after the disarm."""

@@ -134,6 +134,19 @@ class GuidedLimiter:
             return Target(track.pos_m, vel, acc, yaw, cmd.yaw_rate_rad_s)
         return Target(pos, vel, acc, yaw, cmd.yaw_rate_rad_s)
 
+    def commanded(self, t_s: float) -> Target | None:
+        """The latest command as its sender gave it, propagated to vehicle time ``t_s`` (None: no command held).
+
+        What POSITION_TARGET_LOCAL_NED reports in GUIDED, as ArduCopter reports its guided target and as the
+        message's definition asks ("should match the commands sent"): the request, not the follower's way there.
+        """
+        cmd = self.cmd
+        if cmd is None:
+            return None
+        tau = t_s - self.cmd_t_s
+        pos, vel = _at(cmd, tau)
+        return Target(pos, vel, cmd.acc_m_s2, cmd.yaw_rad + cmd.yaw_rate_rad_s * tau, cmd.yaw_rate_rad_s)
+
     def _engage(self, st: VehicleState) -> None:
         self.track = E.Track(st.target_pos_m, st.target_vel_m_s, st.target_acc_m_s2)
         self._acc = st.target_acc_m_s2

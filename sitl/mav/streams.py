@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from flightcore.frames import body_flu_to_frd, euler_world_to_ned, ne_to_latlon, world_to_ned
-from flightcore.records import Telemetry
+from flightcore.records import Target, Telemetry
 from flightcore.wire import mavlink
 from flightcore.wire.framing import PayloadPacker
 from sitl.mav.copter import Copter
@@ -279,11 +279,16 @@ class MessageBuilder:
 
     def position_target_local_ned(self, snap: Snapshot) -> Any:
         st = self.copter.vehicle.state()
-        x, y, z = world_to_ned(*st.target_pos_m)
-        vx, vy, vz = world_to_ned(*st.target_vel_m_s)
-        ax, ay, az = world_to_ned(*st.target_acc_m_s2)
-        yaw = euler_world_to_ned(0.0, 0.0, st.target.yaw_rad)[2]
-        yaw_rate = world_to_ned(0.0, 0.0, st.target.yaw_rate_rad_s)[2]
+        # the command as sent while one is held (what ArduCopter reports), else the SITL's own target
+        cmd = self.copter.limiter.commanded(st.t_s)
+        if cmd is None:
+            cmd = Target(st.target_pos_m, st.target_vel_m_s, st.target_acc_m_s2, st.target.yaw_rad,
+                         st.target.yaw_rate_rad_s)  # fmt: skip
+        x, y, z = world_to_ned(*cmd.pos_m)
+        vx, vy, vz = world_to_ned(*cmd.vel_m_s)
+        ax, ay, az = world_to_ned(*cmd.acc_m_s2)
+        yaw = euler_world_to_ned(0.0, 0.0, cmd.yaw_rad)[2]
+        yaw_rate = world_to_ned(0.0, 0.0, cmd.yaw_rate_rad_s)[2]
         return mavlink.MAVLink_position_target_local_ned_message(
             (snap.now_us // 1000) & UINT32,
             mavlink.MAV_FRAME_LOCAL_NED,
