@@ -32,10 +32,11 @@ SCALE_RANGE = (0.7, 1.3)
 PERCENT = 100.0
 
 
-def _fly(job: tuple[str, int, str, float, float, bool, str]) -> tuple[tuple, float, float]:
-    scenario, seed, law, mass_scale, stiffness_scale, identify, sensors = job
+def _fly(job: tuple[str, int, str, float, float, bool, str, str | None]) -> tuple[tuple, float, float]:
+    scenario, seed, law, mass_scale, stiffness_scale, identify, sensors, tuning = job
     r = run_one(RunSpec(scenario=scenario, law=law, seed=seed, sensors=sensors, model_mass_scale=mass_scale,
-                        model_stiffness_scale=stiffness_scale, overrides={"identify": {"enabled": identify}}))
+                        model_stiffness_scale=stiffness_scale, tuning=tuning,
+                        overrides={"identify": {"enabled": identify}}))
     return job, r["iae_dyn_m_s"], r["payload_acc_rms_m_s2"]
 
 
@@ -46,6 +47,7 @@ def main() -> int:
     ap.add_argument("--sensors", choices=("ideal", "realistic"), default="ideal")
     ap.add_argument("--first-seed", type=int, default=FIRST_SEED, help="held-out seeds from here (default 100)")
     ap.add_argument("--seeds", type=int, default=N_SEEDS, help="how many (default 20)")
+    ap.add_argument("--tuning", default=None, help="companion tuning file (e.g. identify_excitation)")
     a = ap.parse_args()
     seeds = range(a.first_seed, a.first_seed + a.seeds)
     rng = np.random.default_rng(DRAW_RNG_SEED + a.first_seed)  # other seeds, other draws
@@ -55,7 +57,7 @@ def main() -> int:
     for sc in scenarios:
         for s in seeds:
             ms, ks = draws[s]
-            jobs += [(sc, s, law, m, k, idn, a.sensors) for law, m, k, idn in (
+            jobs += [(sc, s, law, m, k, idn, a.sensors, a.tuning) for law, m, k, idn in (
                 ("off", 1.0, 1.0, True), ("improved", 1.0, 1.0, True), ("improved", ms, ks, True),
                 ("improved", ms, ks, False))]
     with ProcessPoolExecutor(a.workers) as ex:

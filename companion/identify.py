@@ -66,23 +66,40 @@ def _svf(lam: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return e[:4, :4], e[:4, 4]
 
 
+def _noise_moments(phi: np.ndarray, gam: np.ndarray) -> np.ndarray:
+    """E[(s F n)^2], E[(s F n)(s^2 F n)], E[(s F n)(s^3 F n)] of the filter's states for unit white noise n per
+    sample, with the trapezoidal hold of ``_step`` (the stationary covariance of the filter and the held sample)."""
+    a = np.zeros((5, 5))
+    a[:4, :4] = phi
+    a[:4, 4] = 0.5 * gam
+    b = np.zeros(5)
+    b[:4] = 0.5 * gam
+    b[4] = 1.0
+    cov = scipy.linalg.solve_discrete_lyapunov(a, np.outer(b, b))
+    return np.array([cov[1, 1], cov[1, 2], cov[1, 3]])
+
+
 # the identifier's numeric state, one float array (``_step``)
 F0, A0, PREV_N, PREV_A, R2, Y2, SXX, SXY, SINCE, CLEAN, N_MEAN, A_MEAN, INFO, ETA, THETA, MASS_S, SAMPLES, REJECTED = (
     0, 4, *range(8, 24))
 FLOOR, RATE2, RATE_FLOOR, QUIET = 24, 25, 26, 27
+X2L = 28
 WARM_WINDOWS = 3.0
 """The noise floors start this many quiet windows after the filters' settling (their averages start at 0)."""
-N_STATE = 28
+N_STATE = 29
+SNR_MARGIN = 2.0
+"""A sample counts for the spring by 1 - SNR_MARGIN x the noise's share of the regressor's power over the last
+quiet window (that power fluctuates: pure noise often reaches 1.5 x its mean over a window)."""
 
 
 @njit(cache=True)
-def _step(st, phi, gam, n_force, a_g, dt, prior, k):  # noqa: ANN001, ANN202, PLR0915
+def _step(st, phi, gam, noise, n_force, a_g, dt, prior, k):  # noqa: ANN001, ANN202, PLR0915
     """One frame of ``PayloadIdentifier`` on its state array ``st`` (in place): the filters, the gust gate, the
     mass means and the regularised fit. ``prior`` = (info00, info01, info11, eta0, eta1) of the declared model;
     ``k`` = (gate_window_s, gate_rel_residual, min_residual, settle_s, gate_hold_s, mass_window_s, forget_s,
     declared mass). Returns whether the sample was used."""
     (gate_window, gate_rel, min_res, settle, hold, mass_window, forget_s, m_decl, c_over_m, w2_lo, w2_hi,
-     floor_rise_s, floor_mult, quiet_window) = k
+     floor_rise_s, floor_mult, quiet_window, m_uav) = k
     # both filters see the mean of the interval's end samples (a trapezoidal hold): the equation then holds
     # on the filtered signals to about 1 % in free ringing, against 25 % with a zero-order hold
     n_mid = 0.5 * (n_force + st[PREV_N])
@@ -119,6 +136,7 @@ def _step(st, phi, gam, n_force, a_g, dt, prior, k):  # noqa: ANN001, ANN202, PL
     # equation's fit is rarely clean, but the pull's mean is the payload's weight whenever all is quiet
     aq = 1.0 - math.exp(-dt / quiet_window)
     st[RATE2] += aq * (f[1] * f[1] - st[RATE2])
+    st[X2L] += aq * (x0 * x0 - st[X2L])
     st[RATE_FLOOR] = st[RATE2] if warm else min(st[RATE_FLOOR] * math.exp(dt / floor_rise_s), st[RATE2])
     quiet = known > 0.0 and st[RATE2] <= floor_mult * floor_mult * st[RATE_FLOOR] + min_res * min_res
     st[QUIET] = st[QUIET] + dt if quiet else 0.0
@@ -140,8 +158,17 @@ def _step(st, phi, gam, n_force, a_g, dt, prior, k):  # noqa: ANN001, ANN202, PL
     w = 1.0 / (st[R2] + min_res * min_res)
     lam = math.exp(-dt / forget_s)
     # information form with forgetting of the data only (the prior is never forgotten)
-    st[INFO] = lam * (st[INFO] - prior[0]) + prior[0] + w * x0 * x0
-    st[ETA] = lam * (st[ETA] - prior[1]) + prior[1] + w * x0 * y
+    # the IMU's noise enters both sides of the equation (N holds -m a_z: x0 gets (m_p + m) s F n, y gets
+    # -m s^3 F n) and biases w^2 up, towards the noise's own ratio (~180 1/s^2 at 50 Hz): a sample counts by
+    # its share of signal over that noise, and the noise's moments (``noise``: the filter's response to the
+    # declared white noise) are taken off it (bias-compensated least squares)
+    m_sum = m_p + m_uav
+    nxx = m_sum * m_sum * noise[0]
+    nxy = -m_uav * m_sum * (noise[2] + c_over_m * noise[1])
+    share = max(0.0, 1.0 - SNR_MARGIN * nxx / st[X2L]) if st[X2L] > 0.0 else 1.0
+    w *= share
+    st[INFO] = max(lam * (st[INFO] - prior[0]) + prior[0] + w * (x0 * x0 - nxx), prior[0])
+    st[ETA] = lam * (st[ETA] - prior[1]) + prior[1] + w * (x0 * y - nxy)
     st[THETA] = st[ETA] / st[INFO]
     st[SAMPLES] += 1.0
     return True
@@ -160,13 +187,14 @@ class PayloadIdentifier:
         self._prior = (i00, i00 * w2)
         self._k = (p.gate_window_s, p.gate_rel_residual, p.min_residual_n_s2, p.settle_s, p.gate_hold_s,
                    p.mass_window_s, p.forget_s, model.payload_mass_kg, c_m, w2 * p.min_ratio / p.max_ratio,
-                   w2 * p.max_ratio / p.min_ratio, p.noise_floor_rise_s, p.noise_floor_factor, p.quiet_window_s)
+                   w2 * p.max_ratio / p.min_ratio, p.noise_floor_rise_s, p.noise_floor_factor, p.quiet_window_s,
+                   model.uav_mass_kg)
         st = np.zeros(N_STATE)
         st[INFO], st[ETA], st[THETA] = i00, i00 * w2, w2
         self._st = st
         self._t = -math.inf
         self._g, self._m_uav, self._kd_u = model.g_m_s2, model.uav_mass_kg, model.drag_k[0]
-        self._mats: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._mats: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     @property
     def samples(self) -> int:
@@ -181,13 +209,15 @@ class PayloadIdentifier:
         """[w^2 (1/s^2)] as fitted."""
         return self._st[THETA:THETA + 1].copy()
 
-    def _svf_mats(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """The filter's discretisation for a sample interval (cached per microsecond, as the Kalman filter's)."""
+    def _svf_mats(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The filter's discretisation for a sample interval and its response to the IMU's noise (cached per
+        microsecond, as the Kalman filter's)."""
         key = round(dt * DT_KEY_SCALE)
         if len(self._mats) > MAX_CACHED_INTERVALS:
             self._mats.clear()
         phi, gam = _svf(self.p.svf_rad_s, key / DT_KEY_SCALE)
-        mats = self._mats[key] = (np.ascontiguousarray(phi), np.ascontiguousarray(gam))
+        noise = _noise_moments(phi, gam) * self.p.accel_noise_std_m_s2**2
+        mats = self._mats[key] = (np.ascontiguousarray(phi), np.ascontiguousarray(gam), noise)
         return mats
 
     def update(self, tel: Telemetry) -> None:
@@ -214,7 +244,7 @@ class PayloadIdentifier:
         mats = self._mats.get(key)
         if mats is None:
             mats = self._svf_mats(dt)
-        _step(st, mats[0], mats[1], n_force, a_g, dt, self._prior, self._k)
+        _step(st, mats[0], mats[1], mats[2], n_force, a_g, dt, self._prior, self._k)
 
     def result(self) -> Identified | None:
         """Mass from the used samples' mean pull over mean acceleration (quasi-static: robust, quick), stiffness

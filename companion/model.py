@@ -247,6 +247,9 @@ class IdentifyParams:
     noise_floor_rise_s: float = 10.0
     noise_floor_factor: float = 3.0
     """A residual within this many times the lowest one lately (the telemetry's own noise) is clean too."""
+    accel_noise_std_m_s2: float = 0.0
+    """White noise (1-sigma per sample) of the IMU's vertical acceleration as the sensor profile declares it: its
+    share of the spring's regression is taken off (0: noise-free telemetry, nothing to take off)."""
     min_residual_n_s2: float = 0.01
     """Residual floor (N/s^2): the noise level below which the fit is not weighted further."""
     min_ratio: float = 0.5
@@ -272,9 +275,29 @@ class IdentifyParams:
             "noise_floor_factor",
             "min_residual_n_s2", "min_ratio", "max_ratio", "apply_rel_change", "apply_max_rel_std", "apply_sigmas",
             "apply_max_stiffness_rel_std",
-        ), non_negative=("settle_s", "gate_hold_s"))
+        ), non_negative=("settle_s", "gate_hold_s", "accel_noise_std_m_s2"))
         if not self.min_ratio < 1.0 < self.max_ratio:
             raise ValueError(f"need min_ratio < 1 < max_ratio, got {self.min_ratio}, {self.max_ratio}")
+
+
+@dataclass(frozen=True)
+class ExcitationParams:
+    """The identification's excitation burst (``companion.excitation``)."""
+
+    enabled: bool = False
+    amplitude_m: float = 0.005
+    """Peak height offset of the UAV target (m)."""
+    duration_s: float = 3.0
+    """Length of the Hann-windowed burst (s); about three periods of the paper's springs."""
+    settle_s: float = 1.0
+    """Hold time before the burst starts (the take-off's transient rings down meanwhile)."""
+    search_s: float = 60.0
+    """Mission time searched for a hold long enough (s); none found: no burst."""
+    search_step_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("amplitude_m", "duration_s", "search_s", "search_step_s"),
+                     non_negative=("settle_s",))
 
 
 @dataclass(frozen=True)
@@ -292,6 +315,7 @@ class CompanionConfig:
     law: LawParams = field(default_factory=LawParams)
     supervisor: SupervisorParams = field(default_factory=SupervisorParams)
     identify: IdentifyParams = field(default_factory=IdentifyParams)
+    excitation: ExcitationParams = field(default_factory=ExcitationParams)
 
 
 def load_config(

@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import replace
 
 from companion.estimators import Estimate, Estimator
+from companion.excitation import burst, first_hold_s
 from companion.identify import Identified, PayloadIdentifier
 from companion.kalman import PayloadKalman
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
@@ -87,6 +88,11 @@ class CompanionPipeline:
         """Online identification of the payload (the Kalman filter's and the law's model follow it)."""
         self.identified: Identified | None = None
         self.model_updates = 0
+        ex = cfg.excitation
+        self.excite_at_s = (first_hold_s(reference, ex)
+                            if ex.enabled and self.identifier is not None and self.law.name == "improved" else None)
+        """Mission time of the identification's excitation burst (None: none)."""
+        self._excite_omega: float | None = None
 
     def _schedule(self, idn: Identified | None) -> None:
         """Give the estimator and the law the identified payload once it is sure of it and it has moved."""
@@ -130,6 +136,8 @@ class CompanionPipeline:
         t_m = tel.t_s - self.mission_t0_s
         ref = self.reference.sample(max(0.0, t_m))
         target = self.law.target(t_m, ref, self.estimate)
+        if self.excite_at_s is not None and t_m >= self.excite_at_s:
+            target = self._excite(target, t_m - self.excite_at_s)
         corr = (target.pos_m[2] - ref.pos[2], target.vel_m_s[2] - ref.vel[2], target.acc_m_s2[2] - ref.acc[2])
         model = getattr(self.estimator, "model", self.cfg.model)
         nis = self.estimate.nis if self.estimate is not None else math.nan
@@ -139,6 +147,20 @@ class CompanionPipeline:
         if (w >= 1.0 and ff >= 1.0) or self.law.name == "off":
             return target
         return faded(target, ref, w, ff)
+
+    def _excite(self, target: Target, tau_s: float) -> Target:
+        """The target with the excitation burst added to its height, at the spring frequency the companion
+        believes in when the burst starts."""
+        if tau_s > self.cfg.excitation.duration_s:
+            self.excite_at_s = None
+            return target
+        if self._excite_omega is None:  # fixed for the burst: a model update during it must not jump its phase
+            m = getattr(self.estimator, "model", self.cfg.model)
+            self._excite_omega = math.sqrt(m.stiffness_n_m / m.payload_mass_kg)
+        dz, dvz, daz = burst(tau_s, self._excite_omega, self.cfg.excitation)
+        p, v, a = target.pos_m, target.vel_m_s, target.acc_m_s2
+        return Target((p[0], p[1], p[2] + dz), (v[0], v[1], v[2] + dvz), (a[0], a[1], a[2] + daz),
+                      target.yaw_rad, target.yaw_rate_rad_s)
 
     def health_cause(self) -> str:
         """The supervisor's weakest input of the latest frame ('' when all are whole)."""

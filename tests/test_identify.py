@@ -16,6 +16,8 @@ TRUE_MASS_KG, TRUE_STIFFNESS_N_M = 0.44, 15.0
 """Case 1's payload (sitl/scenarios/case1.toml)."""
 MODEL_ERROR_ACC_BOUND = 1.1
 """Issue 11: with a wrong declaration, the payload's acceleration never above 1.1x off's."""
+NOISY_ACCEL_STD_M_S2 = 0.03
+"""The realistic profile's IMU noise (sitl/scenarios/sensor_profiles.toml)."""
 
 
 def _frame(t: float, thrust_n: float, accel_z: float) -> Telemetry:
@@ -77,18 +79,37 @@ def test_identification_leaves_an_exact_declaration_alone() -> None:
     assert with_id["iae_dyn_m_s"] == pytest.approx(without["iae_dyn_m_s"], rel=0.05)
 
 
-def test_identification_with_noisy_telemetry_before_the_gust() -> None:
-    """Realistic sensors, case 2 declared 10 % heavy and 29 % soft (the draw that was worst on held-out seed 111):
-    the pull's mean gives the mass in calm air and the take-off's ringing the spring, so by the gust the companion
-    flies a payload within a few per cent of the true one; blind, the payload ended eleven times as shaken as off.
-    (The identifier's noise floors used to start from its filters' rest, below any real noise: the gate never
-    opened on noisy telemetry.)"""
+def test_noise_alone_does_not_move_the_spring() -> None:
+    """A UAV hovering still, its IMU's vertical acceleration with white noise of 0.03 m/s^2 at 50 Hz (the realistic
+    profile), nothing ringing: the noise enters both sides of the spring's regression. Uncompensated it pulled the
+    fit to 28 N/m for 15 with a 7 % confidence; compensated (the profile declares the noise) it stays at the
+    declared value and says it has learnt nothing."""
+    declared = NominalModel(payload_mass_kg=0.275, stiffness_n_m=TRUE_STIFFNESS_N_M)
+    idf = PayloadIdentifier(declared, IdentifyParams(accel_noise_std_m_s2=NOISY_ACCEL_STD_M_S2))
+    rng = np.random.default_rng(1)
+    g = declared.g_m_s2
+    for k in range(2500):  # 50 s at 50 Hz
+        accel = g + NOISY_ACCEL_STD_M_S2 * rng.standard_normal()
+        idf.update(_frame(k * 0.02, (declared.uav_mass_kg + declared.payload_mass_kg) * g, accel))
+    res = idf.result()
+    assert res is not None
+    assert res.mass_kg == pytest.approx(0.275, rel=0.02)  # the pull's mean is the weight
+    assert res.stiffness_n_m == pytest.approx(TRUE_STIFFNESS_N_M, rel=0.05)
+    assert res.stiffness_rel_std > IdentifyParams().stiffness_rel_std  # no better than the declaration
+
+
+def test_identification_with_noisy_telemetry_and_the_excitation() -> None:
+    """Realistic sensors, case 2 declared 10 % heavy and 29 % soft (the draw that was worst on held-out seed 111),
+    the excitation burst on (``identify_excitation``): the pull's mean gives the mass in calm air and the burst's
+    ringing the spring, so by the gust the companion flies a payload within a few per cent of the true one. Without
+    the burst calm air shows no spring above the noise (the payload ended ten times as shaken as off)."""
     spec = {"scenario": "case2", "seed": 111, "sensors": "realistic"}
     off = run_one(RunSpec(law="off", **spec))
-    r = run_one(RunSpec(law="improved", model_mass_scale=1.098, model_stiffness_scale=0.708, keep_log=True, **spec))
+    r = run_one(RunSpec(law="improved", model_mass_scale=1.098, model_stiffness_scale=0.708, keep_log=True,
+                        tuning="identify_excitation", **spec))
     log = r["log"]
     at_gust = int(np.searchsorted(log["frame_t"], 30.0))
     assert log["diag_id_mass_kg"][at_gust] == pytest.approx(0.275, rel=0.05)
     assert log["diag_id_stiffness_n_m"][at_gust] == pytest.approx(TRUE_STIFFNESS_N_M, rel=0.10)
     assert r["iae_dyn_m_s"] < 0.5 * off["iae_dyn_m_s"]
-    assert r["payload_acc_rms_m_s2"] < MODEL_ERROR_ACC_BOUND * off["payload_acc_rms_m_s2"]  # blind: 11x
+    assert r["payload_acc_rms_m_s2"] < MODEL_ERROR_ACC_BOUND * off["payload_acc_rms_m_s2"]

@@ -1,0 +1,58 @@
+"""A short excitation of the payload's spring at the first hold after take-off, for the identification.
+
+Calm air barely moves a payload the law keeps still, and with noisy telemetry what little it moves is below the
+noise: the spring cannot be learnt before the first gust. As ArduPilot's System ID mode does, the companion adds a
+small, smooth burst to its height target where the mission holds still: a sine at the declared spring frequency
+under a Hann window (a few millimetres of the UAV, a few cycles), so that the payload rings by millimetres above
+the noise. Pure functions of the reference and time.
+"""
+
+from __future__ import annotations
+
+import math
+
+from companion.laws import ReferenceFn
+from companion.model import ExcitationParams
+
+STILL_SPEED_M_S = 1e-3
+"""The reference holds still below this speed ..."""
+STILL_ACCEL_M_S2 = 1e-3
+"""... and this acceleration."""
+
+
+def _still(reference: ReferenceFn, t_s: float) -> bool:
+    s = reference.sample(t_s)
+    return (math.sqrt(sum(v * v for v in s.vel)) < STILL_SPEED_M_S
+            and math.sqrt(sum(a * a for a in s.acc)) < STILL_ACCEL_M_S2 and s.pos[2] > 0.0)
+
+
+def first_hold_s(reference: ReferenceFn, p: ExcitationParams) -> float | None:
+    """Mission time at which the burst starts: ``settle_s`` into the first airborne hold that lasts for the
+    settling and the whole burst (None: no such hold within ``search_s``)."""
+    need = p.settle_s + p.duration_s
+    steps = int(round(p.search_s / p.search_step_s))
+    run_start: float | None = None
+    for i in range(steps + 1):
+        t = i * p.search_step_s
+        if not _still(reference, t):
+            run_start = None
+            continue
+        if run_start is None:
+            run_start = t
+        if t - run_start >= need:
+            return run_start + p.settle_s
+    return None
+
+
+def burst(tau_s: float, omega_rad_s: float, p: ExcitationParams) -> tuple[float, float, float]:
+    """Height offset (m), its rate (m/s) and acceleration (m/s^2) ``tau_s`` into the burst: A w(tau) sin(omega tau)
+    with the Hann window w = sin^2(pi tau / T); zero outside [0, T]."""
+    big_t = p.duration_s
+    if not 0.0 <= tau_s <= big_t:
+        return 0.0, 0.0, 0.0
+    k = math.pi / big_t
+    h, dh, ddh = math.sin(k * tau_s) ** 2, k * math.sin(2.0 * k * tau_s), 2.0 * k * k * math.cos(2.0 * k * tau_s)
+    s, ds, dds = (math.sin(omega_rad_s * tau_s), omega_rad_s * math.cos(omega_rad_s * tau_s),
+                  -omega_rad_s * omega_rad_s * math.sin(omega_rad_s * tau_s))
+    a = p.amplitude_m
+    return a * h * s, a * (dh * s + h * ds), a * (ddh * s + 2.0 * dh * ds + h * dds)

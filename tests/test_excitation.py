@@ -1,0 +1,51 @@
+"""The identification's excitation burst (``companion.excitation``): where it goes and what it adds."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.excitation import burst, first_hold_s
+from companion.model import ExcitationParams
+from flightcore.trajectory import RefSample
+
+OMEGA_RAD_S = 5.8
+"""Case 1's spring frequency."""
+
+
+class _ClimbThenHold:
+    """Climbs at 1 m/s to 10 m (t = 10 s), holds 6 s, then moves on at 1 m/s."""
+
+    def sample(self, t_s: float) -> RefSample:
+        if t_s < 10.0:
+            return RefSample((0.0, 0.0, t_s), (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0)
+        if t_s < 16.0:
+            return RefSample((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0, 1)
+        return RefSample((t_s - 16.0, 0.0, 10.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0, 2)
+
+
+def test_the_burst_starts_settle_s_into_the_first_hold_long_enough() -> None:
+    p = ExcitationParams(enabled=True, settle_s=1.0, duration_s=3.0)
+    assert first_hold_s(_ClimbThenHold(), p) == pytest.approx(11.0, abs=p.search_step_s)
+    # a hold shorter than the settling and the burst: none
+    assert first_hold_s(_ClimbThenHold(), ExcitationParams(settle_s=1.0, duration_s=5.5)) is None
+
+
+def test_the_burst_is_smooth_and_its_derivatives_consistent() -> None:
+    p = ExcitationParams(enabled=True, amplitude_m=0.01, duration_s=3.0)
+    assert burst(0.0, OMEGA_RAD_S, p) == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
+    assert burst(p.duration_s, OMEGA_RAD_S, p)[:2] == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert burst(-0.1, OMEGA_RAD_S, p) == burst(p.duration_s + 0.1, OMEGA_RAD_S, p) == (0.0, 0.0, 0.0)
+    h = 1e-5
+    peak = 0.0
+    for k in range(1, 300):
+        tau = k * 0.01
+        z, vz, az = burst(tau, OMEGA_RAD_S, p)
+        peak = max(peak, abs(z))
+        assert vz == pytest.approx((burst(tau + h, OMEGA_RAD_S, p)[0] - burst(tau - h, OMEGA_RAD_S, p)[0]) / (2 * h),
+                                   abs=1e-6)
+        assert az == pytest.approx((burst(tau + h, OMEGA_RAD_S, p)[1] - burst(tau - h, OMEGA_RAD_S, p)[1]) / (2 * h),
+                                   abs=1e-5)
+    assert p.amplitude_m * 0.9 < peak <= p.amplitude_m
+    assert math.isfinite(peak)
