@@ -43,6 +43,24 @@ def _clip(v: float, lim: float) -> float:
     return -lim if v < -lim else lim if v > lim else v
 
 
+def reference_jerk_snap(reference: ReferenceFn, t_s: float, acc_z: float, step_s: float) -> tuple[float, float]:
+    """Jerk (m/s^3) and snap (m/s^4) of the reference height at t_s by central differences of its acceleration
+    (``acc_z`` its value at t_s) with step ``step_s``; one-sided near the start."""
+    h = step_s
+    a_plus = reference.sample(t_s + h).acc[2]
+    a_minus = reference.sample(max(0.0, t_s - h)).acc[2] if t_s >= h else acc_z
+    return (a_plus - a_minus) / (2.0 * h), (a_plus - 2.0 * acc_z + a_minus) / (h * h)
+
+
+def flat_uav_offset(m: NominalModel, vzd: float, azd: float, jerk: float, snap: float) -> tuple[float, float, float]:
+    """The UAV height offset (m) above the reference, with its rate and acceleration, that keeps the payload on its
+    static hanging path z_d - l_b - delta while the reference climbs at vzd with acceleration azd (jerk, snap): the
+    spring carries the payload's inertia and its still-air drag (flatness, docs/estimation.md)."""
+    k, mp = m.stiffness_n_m, m.payload_mass_kg
+    kd_p = m.drag_k[1]
+    return ((mp * azd + kd_p * vzd * abs(vzd)) / k, (mp * jerk + 2.0 * kd_p * abs(vzd) * azd) / k, mp * snap / k)
+
+
 @dataclass(slots=True)
 class CorrectionLimiter:
     """Bounds a vertical correction (dz m, dvz m/s, daz m/s^2) and how fast each may change."""
@@ -146,11 +164,7 @@ class ImprovedLaw:
         self.comp_washout.y = math.nan
 
     def _ref_derivatives(self, t_s: float, acc_z: float) -> tuple[float, float]:
-        """Jerk (m/s^3) and snap (m/s^4) of the reference height by central differences of its acceleration."""
-        h = self.p.ref_diff_step_s
-        a_plus = self.reference.sample(t_s + h).acc[2]
-        a_minus = self.reference.sample(max(0.0, t_s - h)).acc[2] if t_s >= h else acc_z
-        return (a_plus - a_minus) / (2.0 * h), (a_plus - 2.0 * acc_z + a_minus) / (h * h)
+        return reference_jerk_snap(self.reference, t_s, acc_z, self.p.ref_diff_step_s)
 
     def target(self, t_s: float, ref: RefSample, est: Estimate | None) -> Target:
         if est is None or not est.valid:
@@ -177,9 +191,7 @@ class ImprovedLaw:
         f_uav = f - kd_u * est.vz_m_s * abs(est.vz_m_s)
         # flatness: the UAV height that holds the payload on z_d - l_b - delta against the forces on it; the
         # reference's own part (its acceleration and the payload's drag) and the estimated gust's part
-        dz_ref = (mp * azd + kd_p * vzd * abs(vzd)) / k
-        dvz_ref = (mp * jerk + 2.0 * kd_p * abs(vzd) * azd) / k
-        daz_ref = mp * snap / k
+        dz_ref, dvz_ref, daz_ref = flat_uav_offset(m, vzd, azd, jerk, snap)
         dz = -beta * f / k
         dvz = -beta * df / k
         daz = -beta * ddf / k

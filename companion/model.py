@@ -277,6 +277,41 @@ class IdentifyParams:
             raise ValueError(f"need min_ratio < 1 < max_ratio, got {self.min_ratio}, {self.max_ratio}")
 
 
+AUTOPILOT_KINDS = ("smc", "arducopter")
+
+
+@dataclass(frozen=True)
+class AutopilotModel:
+    """What the companion knows of the autopilot it commands: its kind and the published parameters of its
+    vertical loops (ArduPilot's names and units, as its PARAM protocol gives them).
+
+    ``smc``: the paper's sliding-mode autopilot, which feeds the acceleration target straight into the thrust
+    (``companion.laws.ImprovedLaw``). ``arducopter``: ArduCopter's GUIDED cascade, which shapes the target (jerk
+    PSC_JERK_Z, acceleration WPNAV_ACCEL_Z) and reaches the thrust through position P, velocity P and the
+    acceleration PID (``companion.laws_cascade.CascadeLaw``); the PSC_* and WPNAV_* fields are read for it only.
+    """
+
+    kind: str = "smc"
+    PSC_POSZ_P: float = 1.0
+    """Height P (1/s)."""
+    PSC_VELZ_P: float = 5.0
+    """Climb-rate P (1/s)."""
+    PSC_ACCZ_P: float = 0.5
+    """Vertical-acceleration PID, P (throttle x 1000 per cm/s/s: ArduPilot's 0.001 output scale)."""
+    PSC_ACCZ_I: float = 1.0
+    """Vertical-acceleration PID, I (throttle x 1000 per cm/s)."""
+    PSC_JERK_Z: float = 5.0
+    """Jerk limit of the target shaping (m/s/s/s)."""
+    WPNAV_ACCEL_Z: float = 100.0
+    """Acceleration limit of the target shaping (cm/s/s)."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in AUTOPILOT_KINDS:
+            raise ValueError(f"kind must be one of {', '.join(AUTOPILOT_KINDS)}, got {self.kind!r}")
+        check_ranges(self, positive=("PSC_POSZ_P", "PSC_VELZ_P", "PSC_ACCZ_P", "PSC_JERK_Z", "WPNAV_ACCEL_Z"),
+                     non_negative=("PSC_ACCZ_I",))
+
+
 @dataclass(frozen=True)
 class CompanionConfig:
     """Everything the companion runs with: the declared vehicle (``name``, ``model``, the identification's prior
@@ -292,6 +327,7 @@ class CompanionConfig:
     law: LawParams = field(default_factory=LawParams)
     supervisor: SupervisorParams = field(default_factory=SupervisorParams)
     identify: IdentifyParams = field(default_factory=IdentifyParams)
+    autopilot: AutopilotModel = field(default_factory=AutopilotModel)
 
 
 def load_config(

@@ -14,6 +14,7 @@ from companion.estimators import Estimate, Estimator
 from companion.identify import Identified, PayloadIdentifier
 from companion.kalman import PayloadKalman
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
+from companion.laws_cascade import CascadeLaw
 from companion.model import CompanionConfig
 from companion.observer import ReducedOrderObserver
 from companion.supervisor import INPUTS, FrameSignals, Supervisor, model_mismatch, sample_age_s
@@ -44,6 +45,8 @@ def make_law(kind: str, cfg: CompanionConfig, reference: ReferenceFn) -> Law:
         return OffLaw()
     if kind == "paper":
         return PaperLaw(cfg.model, cfg.law)
+    if kind == "improved" and cfg.autopilot.kind == "arducopter":  # the cascade's own form of the law
+        return CascadeLaw(cfg.model, cfg.law, cfg.autopilot, reference)
     if kind == "improved":
         return ImprovedLaw(cfg.model, cfg.law, reference, cfg.kalman.pos_std_m)
     raise ValueError(f"unknown attenuation law {kind!r}; choose from {', '.join(LAWS)}")
@@ -87,6 +90,8 @@ class CompanionPipeline:
         """Online identification of the payload (the Kalman filter's and the law's model follow it)."""
         self.identified: Identified | None = None
         self.model_updates = 0
+        self._observe = getattr(self.law, "observe_telemetry", None)
+        """A law that reads the frame itself (``CascadeLaw``: the thrust and the IMU)."""
 
     def _schedule(self, idn: Identified | None) -> None:
         """Give the estimator and the law the identified payload once it is sure of it and it has moved."""
@@ -129,6 +134,8 @@ class CompanionPipeline:
                 self._schedule(self.identifier.result())
         t_m = tel.t_s - self.mission_t0_s
         ref = self.reference.sample(max(0.0, t_m))
+        if self._observe is not None:
+            self._observe(tel)
         target = self.law.target(t_m, ref, self.estimate)
         corr = (target.pos_m[2] - ref.pos[2], target.vel_m_s[2] - ref.vel[2], target.acc_m_s2[2] - ref.acc[2])
         model = getattr(self.estimator, "model", self.cfg.model)

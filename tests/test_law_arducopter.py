@@ -1,0 +1,109 @@
+"""The improved law in its cascade form, for the ArduCopter-like autopilot (companion/laws_cascade.py).
+
+In-process flights on sitl/arducopter.py: the law must beat ``off`` by a wide margin where ImprovedLaw (made for
+the paper's sliding-mode autopilot) made the payload swing 35 times more, and stay within the shaping limits the
+autopilot publishes; the companion's configuration picks the form; the cascade's inverse holds the UAV still
+against a known force on the linear model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion.cascade_model import IF, IQ, IQA, IQV, IZ, CascadeGains, CascadeInverse, linear_model
+from companion.laws import ImprovedLaw
+from companion.laws_cascade import CascadeLaw
+from companion.model import AutopilotModel, NominalModel, load_config
+from companion.pipeline import make_law
+from flightcore.config import ScenarioError
+from flightcore.missionfile import load_mission
+from mission.simulate import RunSpec, run_one
+
+SHORT_S = 50.0
+"""Case 1's flight cut after the gust (30-45 s) has passed: take-off, hold, gust, 5 s of its aftermath."""
+IAE_RATIO_MAX = 0.6
+"""The law's IAE_dyn over off's on seed 0 (a tuning seed): 0.42 measured; ImprovedLaw gave 25."""
+
+
+def _ref():
+    return load_mission("five_stage.waypoints").to_trajectory()
+
+
+def test_config_names_the_autopilot() -> None:
+    assert load_config("case1").autopilot.kind == "smc"
+    ap = load_config("case1_arducopter").autopilot
+    assert ap.kind == "arducopter" and ap.PSC_JERK_Z == 5.0 and ap.WPNAV_ACCEL_Z == 100.0
+    assert load_config("case2_arducopter").model.payload_mass_kg == 0.275
+    with pytest.raises(ScenarioError, match=r"case1_arducopter.*autopilot.*kind"):
+        load_config("case1_arducopter", overrides={"autopilot": {"kind": "px4"}})
+    with pytest.raises(ScenarioError, match=r"autopilot.*PSC_JERK_Z"):
+        load_config("case1_arducopter", overrides={"autopilot": {"PSC_JERK_Z": 0.0}})
+
+
+def test_the_configuration_picks_the_form() -> None:
+    assert type(make_law("improved", load_config("case1"), _ref())) is ImprovedLaw
+    assert type(make_law("improved", load_config("case1_arducopter"), _ref())) is CascadeLaw
+
+
+def test_inverse_holds_the_uav_against_a_known_force() -> None:
+    """A 3 N force pulse on the UAV alone, its opposite asked of the cascade through the inverse's target offset:
+    the UAV stays within 3 % of how far the pulse throws it with no offset when the offset changes at the frame
+    rate (100 Hz, the acceleration held in between, as the autopilot holds it), within 0.1 % at 1 kHz: the
+    inverse is exact and the residue is the hold."""
+    g = CascadeGains.from_autopilot(AutopilotModel(kind="arducopter"), 60.0)
+    bare = dataclasses.replace(NominalModel(), payload_mass_kg=1.0, stiffness_n_m=1e-9, payload_drag_cd_area_m2=0.0)
+    a, b = linear_model(g, bare, gust_tau_s=1.0)
+    a[IF, IF] = 0.0  # the force is an input here, set at each step
+    dt, steps = 0.001, 6000
+    force = [3.0 * np.sin(np.pi * min(1.0, i * dt / 2.0)) ** 2 for i in range(steps)]
+
+    def peak(frame: int | None) -> float:
+        inv = CascadeInverse(g)
+        x = np.zeros(len(b))
+        o = (0.0, 0.0, 0.0)
+        worst = 0.0
+        for i in range(steps):
+            if frame is not None and i % frame == 0:
+                o = inv.update(-force[i], frame * dt if i else 0.0)
+            x[IF] = force[i]
+            x[[IQ, IQV, IQA]] = o  # the target offset (q, q', q''): the autopilot's shaped state follows it
+            x = x + dt * (a @ x)
+            worst = max(worst, abs(x[IZ]))
+        return worst
+
+    free = peak(None)
+    assert free > 0.05
+    assert peak(10) < 0.03 * free
+    assert peak(1) < 0.001 * free
+
+
+@pytest.fixture(scope="module")
+def flights() -> dict[str, dict]:
+    spec = dict(scenario="case1_arducopter", seed=0, keep_log=True, scenario_overrides={"duration_s": SHORT_S})
+    return {law: run_one(RunSpec(law=law, **spec)) for law in ("off", "improved")}
+
+
+def test_cascade_law_beats_off(flights: dict[str, dict]) -> None:
+    off, imp = flights["off"], flights["improved"]
+    assert not imp["crashed"]
+    assert imp["iae_dyn_m_s"] < IAE_RATIO_MAX * off["iae_dyn_m_s"]
+    assert imp["peak_dyn_m"] < off["peak_dyn_m"]
+    assert imp["payload_acc_rms_m_s2"] < off["payload_acc_rms_m_s2"]
+
+
+def test_targets_stay_within_the_published_shaping_limits(flights: dict[str, dict]) -> None:
+    """What the law sends is what the autopilot passes unchanged: |acceleration| <= WPNAV_ACCEL_Z and its
+    change between frames at most PSC_JERK_Z per second (the held target's acceleration, logged)."""
+    log = flights["improved"]["log"]
+    acc = log["target"][:, 8]
+    ap = load_config("case1_arducopter").autopilot
+    assert np.max(np.abs(acc)) <= ap.WPNAV_ACCEL_Z / 100.0
+    t = log["t"]
+    change = np.abs(np.diff(acc))
+    steps = change > 0.0
+    frame_s = 0.01
+    assert np.max(change[steps]) <= ap.PSC_JERK_Z * frame_s * 1.001
+    assert len(t) > 0
