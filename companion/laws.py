@@ -11,6 +11,9 @@
   directly (U1 = m~ (a_target + g + ...)), so the UAV's slow height loop never has to react to them.
 
 Every correction goes through ``CorrectionLimiter`` (magnitude and rate limits in m, m/s, m/s^2).
+
+``ImprovedLaw`` assumes the paper's sliding-mode autopilot. For an ArduCopter-like cascade (``[autopilot] kind =
+"arducopter"`` in the companion's configuration) the improved law takes another form, ``companion.laws_cascade``.
 """
 
 from __future__ import annotations
