@@ -320,11 +320,12 @@ class CompanionDaemon:
                 self.event("autopilot left lockstep (answers too slow): flying in real time", "warning")
 
     def _setup(self, hb: Any) -> None:
-        """Thrust normalisation, the take-off speed (for a handover), the flight's parameters and the streams."""
+        """Thrust normalisation, take-off speed (handover), flight parameters, streams, the autopilot's loop gains."""
         self.event(f"autopilot {hb.get_srcSystem()}/{hb.get_srcComponent()} found (type {hb.type})")
         self.session.send_heartbeat(self.clock())
         self.thrust_max_n = self.session.prepare(self.plan.rate_hz, self.plan.handover_s > 0.0, self.fs,
                                                  self.thrust_max_n)
+        self.pipeline.set_autopilot(self.session.autopilot_model(self.plan.config.autopilot))
         self._step(SetupDone())
         self.sync_started = True
 

@@ -13,7 +13,7 @@
 Every correction goes through ``CorrectionLimiter`` (magnitude and rate limits in m, m/s, m/s^2).
 
 ``ImprovedLaw`` assumes the paper's sliding-mode autopilot. For an ArduCopter-like cascade (``[autopilot] kind =
-"arducopter"`` in the companion's configuration) the improved law takes another form, ``companion.laws_cascade``.
+"arducopter"`` in the vehicle file) the improved law takes another form, ``companion.laws_cascade``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The improved law for an ArduCopter-like cascade autopilot (``[autopilot] kind = "arducopter"``).
+"""The improved law for an ArduCopter-like cascade autopilot (the vehicle file's ``[autopilot] kind = "arducopter"``).
 
 ``companion.laws.ImprovedLaw`` was made for the paper's sliding-mode autopilot, which puts the acceleration
 target straight into the thrust. ArduCopter's GUIDED mode does not (``companion.cascade_model``): it moves its own

@@ -278,12 +278,16 @@ class IdentifyParams:
 
 
 AUTOPILOT_KINDS = ("smc", "arducopter")
+PUBLISHED_PARAMS = ("PSC_POSZ_P", "PSC_VELZ_P", "PSC_ACCZ_P", "PSC_ACCZ_I", "PSC_JERK_Z", "WPNAV_ACCEL_Z")
+"""The ``arducopter`` fields the autopilot publishes, read from it at connect over MAVLink
+(``companion.session.AutopilotSession.autopilot_model``)."""
 
 
 @dataclass(frozen=True)
 class AutopilotModel:
-    """What the companion knows of the autopilot it commands: its kind and the published parameters of its
-    vertical loops (ArduPilot's names and units, as its PARAM protocol gives them).
+    """What the companion knows of the autopilot its vehicle flies (the vehicle file's ``[autopilot]`` table): its
+    kind and the published parameters of its vertical loops (ArduPilot's names and units, as its PARAM protocol
+    gives them; over MAVLink the autopilot's own values replace the file's at connect).
 
     ``smc``: the paper's sliding-mode autopilot, which feeds the acceleration target straight into the thrust
     (``companion.laws.ImprovedLaw``). ``arducopter``: ArduCopter's GUIDED cascade, which shapes the target (jerk
@@ -315,7 +319,7 @@ class AutopilotModel:
 @dataclass(frozen=True)
 class CompanionConfig:
     """Everything the companion runs with: the declared vehicle (``name``, ``model``, the identification's prior
-    weights) and the tuning (``load_config``)."""
+    weights, ``autopilot``) and the tuning (``load_config``)."""
 
     name: str = "paper_case1"
     """The vehicle file's name."""
@@ -340,16 +344,17 @@ def load_config(
 
     Layers, each over the one before: the dataclasses' defaults; ``sensors_<profile>.toml``, what the companion
     assumes of the streams' noise (``sensors``, else the vehicle's own profile); the tuning file ``tuning``
-    (``companion/configs`` name or TOML path; it may not declare a vehicle); the vehicle's declared model and its
-    uncertainty; then ``overrides`` (tables as in the files, for experiments).
+    (``companion/configs`` name or TOML path; it may not declare a vehicle); the vehicle's declared model, its
+    uncertainty and its autopilot; then ``overrides`` (tables as in the files, for experiments).
     """
     veh, where = load_vehicle(vehicle)
     build_dataclass(NominalModel, veh.model, f"{where} [model]")
+    build_dataclass(AutopilotModel, veh.autopilot, f"{where} [autopilot]")
     profile = sensors or veh.sensors
     data, _ = read_toml(CONFIG_PACKAGE, f"sensors_{profile}", "sensor assumption")
     if tuning:
         tuned, twhere = read_toml(CONFIG_PACKAGE, tuning, "companion tuning")
-        vehicle_keys = sorted({"name", "model", "sensors"} & set(tuned))
+        vehicle_keys = sorted({"name", "model", "sensors", "autopilot"} & set(tuned))
         if vehicle_keys:
             raise ScenarioError(f"{twhere}: {', '.join(vehicle_keys)} belong(s) in a vehicle file, not in tuning")
         build_dataclass(CompanionConfig, tuned, twhere)
@@ -358,6 +363,7 @@ def load_config(
         "name": veh.name,
         "sensors": profile,
         "model": veh.model,
+        "autopilot": veh.autopilot,
         "identify": {
             "mass_rel_std": veh.uncertainty.payload_mass_rel,
             "stiffness_rel_std": veh.uncertainty.stiffness_rel,

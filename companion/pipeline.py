@@ -15,7 +15,7 @@ from companion.identify import Identified, PayloadIdentifier
 from companion.kalman import PayloadKalman
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
 from companion.laws_cascade import CascadeLaw
-from companion.model import CompanionConfig
+from companion.model import AutopilotModel, CompanionConfig
 from companion.observer import ReducedOrderObserver
 from companion.supervisor import INPUTS, FrameSignals, Supervisor, model_mismatch, sample_age_s
 from flightcore.records import Target, Telemetry
@@ -92,6 +92,16 @@ class CompanionPipeline:
         self.model_updates = 0
         self._observe = getattr(self.law, "observe_telemetry", None)
         """A law that reads the frame itself (``CascadeLaw``: the thrust and the IMU)."""
+
+    def set_autopilot(self, autopilot: AutopilotModel) -> None:
+        """Fly with this model of the autopilot (its published parameters, read at connect): the law is made
+        again for it if it differs from the configuration's."""
+        if autopilot == self.cfg.autopilot:
+            return
+        self.cfg = replace(self.cfg, autopilot=autopilot)
+        model = getattr(self.estimator, "model", self.cfg.model)  # an identified payload's, if one was applied
+        self.law = make_law(self.law.name, replace(self.cfg, model=model), self.reference)
+        self._observe = getattr(self.law, "observe_telemetry", None)
 
     def _schedule(self, idn: Identified | None) -> None:
         """Give the estimator and the law the identified payload once it is sure of it and it has moved."""

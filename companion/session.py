@@ -17,6 +17,7 @@ watches it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any
@@ -24,6 +25,7 @@ from typing import Any
 from companion import mavlink_io as mio
 from companion.failsafe import FailsafeParams, LinkWatch
 from companion.mavlink_io import MavlinkLink, mavlink
+from companion.model import PUBLISHED_PARAMS, AutopilotModel
 
 REQUEST_TIMEOUT_S = 1.0
 REQUEST_RETRIES = 3
@@ -250,6 +252,37 @@ class AutopilotSession:
                 self._stream(TARGET_REPORT, TARGET_REPORT_HZ)
             self._stream(mid, rate_hz)
         return thrust_max_n
+
+    def autopilot_model(self, declared: AutopilotModel) -> AutopilotModel:
+        """The vehicle file's autopilot with the autopilot's own published vertical-loop parameters (an
+        ``arducopter`` one: ``model.PUBLISHED_PARAMS``): the law must model the cascade it commands, not the one
+        its user wrote down. Each one differing from the file is logged; one not published keeps the file's value;
+        values out of range keep the file's whole set. ``smc``: nothing is read."""
+        if declared.kind != "arducopter":
+            return declared
+        got: dict[str, float] = {}
+        missing, differ = [], []
+        for name in PUBLISHED_PARAMS:
+            v = self.read_param(name)
+            want = getattr(declared, name)
+            if v is None or not math.isfinite(v):
+                missing.append(name)
+                continue
+            got[name] = v
+            if abs(v - want) > PARAM_TOL * max(1.0, abs(want)):
+                differ.append(f"{name} {v:g} (vehicle file {want:g})")
+        if missing:
+            self.note(f"autopilot has no {', '.join(missing)}: the vehicle file's value(s) assumed", "warning")
+        try:
+            ap = dataclasses.replace(declared, **got)
+        except ValueError as exc:
+            self.note(f"autopilot's vertical-loop parameters unusable ({exc}): the vehicle file's kept", "warning")
+            return declared
+        if differ:
+            self.note(f"autopilot's {', '.join(differ)}: flying with the autopilot's", "warning")
+        elif got:
+            self.note(f"autopilot's {', '.join(got)} as the vehicle file says", "info")
+        return ap
 
     def _stream(self, mid: int, rate_hz: float) -> None:
         r = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, mio.message_interval_us(rate_hz))

@@ -2,7 +2,8 @@
 
 It holds what is a property of the airframe and its payload, never of the day's weather: the UAV's mass, the
 declared payload (mass, attachment stiffness, rest length, damping) with its uncertainty, drag areas, thrust
-scale, and the sensor profile of the autopilot's streams. Tuning that holds for every vehicle lives in
+scale, the sensor profile of the autopilot's streams, and the autopilot the vehicle flies (its kind and the
+published parameters of its vertical loops). Tuning that holds for every vehicle lives in
 ``companion/configs`` (``load_config`` layers the two). A vehicle is always chosen explicitly: by name from
 ``companion/vehicles`` or by path; a missing or unknown one is an error, never a silent default.
 """
@@ -41,6 +42,8 @@ class VehicleFile:
     """Sensor profile of the autopilot's streams (what the companion assumes of their noise)."""
     model: dict[str, Any] = field(default_factory=dict)
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    autopilot: dict[str, Any] = field(default_factory=dict)
+    """``companion.model.AutopilotModel``'s table, checked there; empty: the paper's sliding-mode autopilot."""
 
     def __post_init__(self) -> None:
         if self.sensors not in SENSOR_PROFILES:
@@ -64,4 +67,6 @@ def load_vehicle(name_or_path: str | None) -> tuple[VehicleFile, str]:
     data, where = read_toml(VEHICLE_PACKAGE, name_or_path, "vehicle")
     if not isinstance(data.get("model"), dict):
         raise ScenarioError(f"{where}: a vehicle needs its [model] table")
+    if not isinstance(data.get("autopilot", {}), dict):
+        raise ScenarioError(f"{where}: autopilot must be a table ([autopilot] kind = ...)")
     return build_dataclass(VehicleFile, data, where), where

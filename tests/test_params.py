@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from companion.model import load_config
+from companion.model import AutopilotModel, load_config
 from companion.vehicle import shipped_vehicles
 from mission.simulate import RunSpec, run_one
 from sitl.params import ScenarioError, load_scenario
@@ -47,11 +47,43 @@ def test_companion_config_is_a_vehicle_file_over_the_shared_tuning() -> None:
     assert two.model.payload_mass_kg == pytest.approx(0.275) and two.name == "paper_case2"
     assert (two.kalman, two.law) == (ideal.kalman, ideal.law)  # nothing tuned per vehicle, let alone per gust
     assert load_config("paper_case1", tuning="fast_gust_state").kalman.gust_force_psd > ideal.kalman.gust_force_psd
-    assert sorted(shipped_vehicles()) == ["paper_case1", "paper_case2"]
+    assert sorted(shipped_vehicles()) == ["paper_case1", "paper_case1_arducopter", "paper_case2",
+                                          "paper_case2_arducopter"]
+
+
+def test_vehicle_file_declares_its_autopilot(tmp_path) -> None:
+    """The autopilot is the vehicle's: ``[autopilot]`` of the vehicle file (default the sliding-mode one), checked
+    key by key and value by value with the file named; a tuning file may not declare it."""
+    ac = load_config("paper_case1_arducopter")
+    assert ac.autopilot == AutopilotModel(kind="arducopter", PSC_POSZ_P=1.0, PSC_VELZ_P=5.0, PSC_ACCZ_P=0.5,
+                                          PSC_ACCZ_I=1.0, PSC_JERK_Z=5.0, WPNAV_ACCEL_Z=100.0)
+    assert ac.model == load_config("paper_case1").model  # extends paper_case1: the same airframe and payload
+    assert load_config("paper_case1").autopilot.kind == "smc"
+    veh = tmp_path / "veh.toml"
+    veh.write_text('extends = "paper_case1_arducopter"\nname = "mine"\n[autopilot]\nPSC_JERK_Z = 10.0\n')
+    mine = load_config(str(veh))
+    assert (mine.autopilot.kind, mine.autopilot.PSC_JERK_Z, mine.autopilot.PSC_ACCZ_P) == ("arducopter", 10.0, 0.5)
+    veh.write_text('extends = "paper_case1_arducopter"\nname = "mine"\n[autopilot]\nPSC_JERKZ = 10.0\n')
+    with pytest.raises(ScenarioError, match=r"veh\.toml \[autopilot\]: unknown key\(s\) PSC_JERKZ"):
+        load_config(str(veh))
+    veh.write_text('extends = "paper_case1"\nname = "mine"\n[autopilot]\nkind = "px4"\n')
+    with pytest.raises(ScenarioError, match=r"veh\.toml \[autopilot\]: kind must be one of smc, arducopter"):
+        load_config(str(veh))
+    veh.write_text('extends = "paper_case1"\nname = "mine"\n[autopilot]\nkind = "arducopter"\nPSC_ACCZ_P = 0.0\n')
+    with pytest.raises(ScenarioError, match=r"veh\.toml \[autopilot\]: PSC_ACCZ_P must be > 0"):
+        load_config(str(veh))
+    veh.write_text('extends = "paper_case1"\nname = "mine"\nautopilot = "arducopter"\n')
+    with pytest.raises(ScenarioError, match=r"veh\.toml: autopilot must be a table"):
+        load_config(str(veh))
+    tune = tmp_path / "tune.toml"
+    tune.write_text('[autopilot]\nkind = "arducopter"\n')
+    with pytest.raises(ScenarioError, match="tune.toml: autopilot belong.* in a vehicle file"):
+        load_config("paper_case1", tuning=str(tune))
 
 
 def test_vehicle_is_explicit_and_holds_only_the_vehicle(tmp_path) -> None:
-    with pytest.raises(ScenarioError, match="no vehicle given.*shipped: paper_case1, paper_case2"):
+    shipped = "paper_case1, paper_case1_arducopter, paper_case2, paper_case2_arducopter"
+    with pytest.raises(ScenarioError, match=f"no vehicle given.*shipped: {shipped}$"):
         load_config(None)
     with pytest.raises(ScenarioError, match="no vehicle named 'case1'"):
         load_config("case1")
