@@ -15,7 +15,8 @@ from companion.excitation import burst, first_hold_s
 from companion.identify import Identified, PayloadIdentifier
 from companion.kalman import PayloadKalman
 from companion.laws import ImprovedLaw, Law, OffLaw, PaperLaw, ReferenceFn
-from companion.model import CompanionConfig
+from companion.laws_cascade import CascadeLaw
+from companion.model import AutopilotModel, CompanionConfig
 from companion.observer import ReducedOrderObserver
 from companion.supervisor import INPUTS, FrameSignals, Supervisor, model_mismatch, sample_age_s
 from flightcore.records import Target, Telemetry
@@ -45,6 +46,8 @@ def make_law(kind: str, cfg: CompanionConfig, reference: ReferenceFn) -> Law:
         return OffLaw()
     if kind == "paper":
         return PaperLaw(cfg.model, cfg.law)
+    if kind == "improved" and cfg.autopilot.kind == "arducopter":  # the cascade's own form of the law
+        return CascadeLaw(cfg.model, cfg.law, cfg.autopilot, reference)
     if kind == "improved":
         return ImprovedLaw(cfg.model, cfg.law, reference, cfg.kalman.pos_std_m)
     raise ValueError(f"unknown attenuation law {kind!r}; choose from {', '.join(LAWS)}")
@@ -89,10 +92,23 @@ class CompanionPipeline:
         self.identified: Identified | None = None
         self.model_updates = 0
         ex = cfg.excitation
-        self.excite_at_s = (first_hold_s(reference, ex)
-                            if ex.enabled and self.identifier is not None and self.law.name == "improved" else None)
-        """Mission time of the identification's excitation burst (None: none)."""
+        excite = ex.enabled and self.identifier is not None and isinstance(self.law, ImprovedLaw)
+        self.excite_at_s = first_hold_s(reference, ex) if excite else None
+        """Mission time of the identification's excitation burst (None: none; the cascade form's targets are
+        kept within the autopilot's jerk limit, which a burst added to them would break)."""
         self._excite_omega: float | None = None
+        self._observe = getattr(self.law, "observe_telemetry", None)
+        """A law that reads the frame itself (``CascadeLaw``: the thrust and the IMU)."""
+
+    def set_autopilot(self, autopilot: AutopilotModel) -> None:
+        """Fly with this model of the autopilot (its published parameters, read at connect): the law is made
+        again for it if it differs from the configuration's."""
+        if autopilot == self.cfg.autopilot:
+            return
+        self.cfg = replace(self.cfg, autopilot=autopilot)
+        model = getattr(self.estimator, "model", self.cfg.model)  # an identified payload's, if one was applied
+        self.law = make_law(self.law.name, replace(self.cfg, model=model), self.reference)
+        self._observe = getattr(self.law, "observe_telemetry", None)
 
     def _schedule(self, idn: Identified | None) -> None:
         """Give the estimator and the law the identified payload once it is sure of it and it has moved."""
@@ -135,6 +151,8 @@ class CompanionPipeline:
                 self._schedule(self.identifier.result())
         t_m = tel.t_s - self.mission_t0_s
         ref = self.reference.sample(max(0.0, t_m))
+        if self._observe is not None:
+            self._observe(tel)
         target = self.law.target(t_m, ref, self.estimate)
         if self.excite_at_s is not None and t_m >= self.excite_at_s:
             target = self._excite(target, t_m - self.excite_at_s)
