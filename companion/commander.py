@@ -29,7 +29,9 @@ class CommanderParams:
     window_s: float = 1.0
     """Autopilot time over which our targets count as recent."""
     reports: int = 3
-    """Consecutive foreign reports before the companion acts (a report racing our latest target is not one)."""
+    """Foreign reports among the last ``2 reports - 1`` before the companion acts: a report racing our latest
+    target is not one, and a commander whose targets interleave with ours (the autopilot reports whichever came
+    last) is seen even when ours win some reports."""
 
 
 def _dist(a: Vec3, b: Vec3) -> float:
@@ -44,6 +46,8 @@ class ForeignTargetWatch:
         self.recent: deque[tuple[int, Vec3, float]] = deque(maxlen=MAX_REMEMBERED)
         """(autopilot ms, position, speed) of each target sent."""
         self.strikes = 0
+        """Foreign reports among the latest ``2 reports - 1``."""
+        self._latest: deque[bool] = deque(maxlen=2 * params.reports - 1)
         self.foreign_reports = 0
         self.tripped: str | None = None
 
@@ -57,6 +61,7 @@ class ForeignTargetWatch:
             return None
         oldest = ms - self.p.window_s * MS_PER_S
         if ms < self.recent[0][0] or self.recent[-1][0] < oldest:
+            self._latest.clear()
             self.strikes = 0
             return None  # before our first target (the take-off), or we sent none lately: nothing to compare
         best = math.inf
@@ -65,10 +70,11 @@ class ForeignTargetWatch:
                 break
             age_s = max(0.0, (ms - t_ms) / MS_PER_S)
             best = min(best, _dist(pos, pos_m) - speed * age_s)
-        if best <= self.p.tolerance_m:
-            self.strikes = 0
+        foreign = best > self.p.tolerance_m
+        self._latest.append(foreign)
+        self.strikes = sum(self._latest)
+        if not foreign:
             return None
-        self.strikes += 1
         self.foreign_reports += 1
         if self.strikes < self.p.reports:
             return None

@@ -10,14 +10,40 @@ the noise. Pure functions of the reference and time.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Protocol
 
-from companion.laws import ReferenceFn
-from companion.model import ExcitationParams
+from flightcore.config import check_ranges
+from flightcore.trajectory import RefSample
 
 STILL_SPEED_M_S = 1e-3
 """The reference holds still below this speed ..."""
 STILL_ACCEL_M_S2 = 1e-3
 """... and this acceleration."""
+
+
+class ReferenceFn(Protocol):
+    def sample(self, t_s: float) -> RefSample: ...
+
+
+@dataclass(frozen=True)
+class ExcitationParams:
+    """The identification's excitation burst (``companion.excitation``)."""
+
+    enabled: bool = False
+    amplitude_m: float = 0.005
+    """Peak height offset of the UAV target (m)."""
+    duration_s: float = 3.0
+    """Length of the Hann-windowed burst (s); about three periods of the paper's springs."""
+    settle_s: float = 1.0
+    """Hold time before the burst starts (the take-off's transient rings down meanwhile)."""
+    search_s: float = 60.0
+    """Mission time searched for a hold long enough (s); none found: no burst."""
+    search_step_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("amplitude_m", "duration_s", "search_s", "search_step_s"),
+                     non_negative=("settle_s",))
 
 
 def _still(reference: ReferenceFn, t_s: float) -> bool:

@@ -25,11 +25,18 @@ class LowPass:
 class GustGate:
     """Gust activity in [0, 1]: e^2 / (e^2 + g^2) of the peak envelope e (N) of a gust-force signal, with an
     instant attack and a ``release_s`` release; g = ``threshold_n`` (<= 0: always 1). Any signal in the
-    threshold's unit will do (the height loop's gate feeds it metres)."""
+    threshold's unit will do (the height loop's gate feeds it metres).
+
+    With ``peak_ratio`` > 0 the threshold follows the gust level measured: g = max(threshold_n, peak_ratio x
+    the envelope's peak over the last ``peak_memory_s`` or so), so that a weak gust counts as one and a strong
+    gust's tail does not."""
 
     threshold_n: float
     release_s: float
+    peak_ratio: float = 0.0
+    peak_memory_s: float = 1.0
     envelope_n: float = 0.0
+    peak_n: float = 0.0
 
     def __call__(self, f_n: float, dt: float) -> float:
         g = self.threshold_n
@@ -37,5 +44,9 @@ class GustGate:
             return 1.0
         decay = math.exp(-dt / self.release_s) if dt > 0.0 else 1.0
         self.envelope_n = max(abs(f_n), self.envelope_n * decay)
+        if self.peak_ratio > 0.0:
+            forget = math.exp(-dt / self.peak_memory_s) if dt > 0.0 else 1.0
+            self.peak_n = max(self.envelope_n, self.peak_n * forget)
+            g = max(g, self.peak_ratio * self.peak_n)
         e2 = self.envelope_n * self.envelope_n
         return e2 / (e2 + g * g)

@@ -216,7 +216,8 @@ class PayloadKalman:
             self.Qcs.append(np.diag(q))
         self.bank = KalmanBank(len(self.Qcs), n)
         """Filter 0 is the fast (gust) one, filter 1 (if any) the calm one."""
-        self.gust_gate = GustGate(params.gust_detect_n, params.gust_release_s)
+        self.gust_gate = GustGate(params.gust_detect_n, params.gust_release_s, params.gust_detect_ratio,
+                                  params.gust_detect_memory_s)
         self.f_slow = LowPass(params.gust_washout_s)
         self.gust_weight = 1.0
         self._blend_t = -math.inf
@@ -284,7 +285,7 @@ class PayloadKalman:
         self.bank.P[:] = np.diag(p0[: self.n])
         self._t = min(tel.pos_t_s, tel.vel_t_s)
         self._seen = (-math.inf, -math.inf, -math.inf)
-        self.gust_gate = GustGate(p.gust_detect_n, p.gust_release_s)
+        self.gust_gate = GustGate(p.gust_detect_n, p.gust_release_s, p.gust_detect_ratio, p.gust_detect_memory_s)
         self.f_slow = LowPass(p.gust_washout_s)
         self._blend_t = -math.inf
         self._started = True

@@ -10,6 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.excitation import ExcitationParams
 from companion.vehicle import load_vehicle
 from flightcore.config import ScenarioError, build_dataclass, check_ranges, merge_tables, read_toml
 
@@ -96,6 +97,9 @@ class KalmanParams:
     """Two filters: the washed-out gust force (N) of the fast filter at which the estimate is half each's."""
     gust_release_s: float = 2.0
     """Two filters: release time constant of the gust detector's envelope (s)."""
+    gust_detect_ratio: float = 0.0
+    """> 0: the half-weight force is at least this fraction of the envelope's recent peak (``GustGate``)."""
+    gust_detect_memory_s: float = 20.0
     gust_washout_s: float = 5.0
     """Two filters: washout of the detector's force (its static part is model mismatch, not gust)."""
     gust_hold_weight: float = 0.5
@@ -317,26 +321,6 @@ class AutopilotModel:
             raise ValueError(f"kind must be one of {', '.join(AUTOPILOT_KINDS)}, got {self.kind!r}")
         check_ranges(self, positive=("PSC_POSZ_P", "PSC_VELZ_P", "PSC_ACCZ_P", "PSC_JERK_Z", "WPNAV_ACCEL_Z"),
                      non_negative=("PSC_ACCZ_I",))
-
-
-@dataclass(frozen=True)
-class ExcitationParams:
-    """The identification's excitation burst (``companion.excitation``)."""
-
-    enabled: bool = False
-    amplitude_m: float = 0.005
-    """Peak height offset of the UAV target (m)."""
-    duration_s: float = 3.0
-    """Length of the Hann-windowed burst (s); about three periods of the paper's springs."""
-    settle_s: float = 1.0
-    """Hold time before the burst starts (the take-off's transient rings down meanwhile)."""
-    search_s: float = 60.0
-    """Mission time searched for a hold long enough (s); none found: no burst."""
-    search_step_s: float = 0.1
-
-    def __post_init__(self) -> None:
-        check_ranges(self, positive=("amplitude_m", "duration_s", "search_s", "search_step_s"),
-                     non_negative=("settle_s",))
 
 
 @dataclass(frozen=True)

@@ -86,11 +86,18 @@ def test_foreign_target_watch_tolerates_our_own_targets() -> None:
     assert w.reported(2995, (3.0, 0.0, 3.0)) is None  # ours of half a second ago
     assert w.reported(990, (0.0, 0.0, 3.0)) is None  # before our first target
     assert w.reported(5000, (0.0, 0.0, 3.0)) is None  # we have sent nothing for 2 s: no comparison
-    assert [w.reported(2995, (30.0, 0.0, 3.0)) is None for _ in range(2)] == [True, True]
-    assert w.reported(2995, (4.0, 0.0, 3.0)) is None  # ours again: the strikes start over
-    why = [w.reported(2995, (30.0, 0.0, 3.0)) for _ in range(3)]
-    assert why[:2] == [None, None] and why[2] is not None and "did not send" in why[2]
-    assert w.reported(2995, (30.0, 0.0, 3.0)) is None  # reported once
+    far, ours = (30.0, 0.0, 3.0), (4.0, 0.0, 3.0)
+    # a foreign report now and then, racing ours, is not another commander: never 3 of the last 5
+    assert all(w.reported(2995, p) is None for p in [far, ours, ours, ours, far, ours, ours, ours, far, ours])
+    assert w.reported(2995, far) is None  # 2 of the last 5
+    tripped = w.reported(2995, far)  # 3 of the last 5
+    assert tripped is not None and "did not send" in tripped
+    w2 = ForeignTargetWatch(CommanderParams(tolerance_m=2.0, window_s=1.0, reports=3))
+    w2.sent(2990, ours, 0.0)
+    # a commander whose targets interleave with ours (the autopilot reports whichever came last) is seen
+    why = [w2.reported(2995, p) for p in (far, ours, far, far)]
+    assert why[:3] == [None, None, None] and why[3] is not None and "did not send" in why[3]
+    assert w2.reported(2995, far) is None  # reported once
     assert ForeignTargetWatch(CommanderParams(tolerance_m=0.0)).reported(0, (1e3, 0, 0)) is None  # off
 
 

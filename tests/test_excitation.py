@@ -6,8 +6,7 @@ import math
 
 import pytest
 
-from companion.excitation import burst, first_hold_s
-from companion.model import ExcitationParams
+from companion.excitation import ExcitationParams, burst, first_hold_s
 from flightcore.trajectory import RefSample
 
 OMEGA_RAD_S = 5.8
