@@ -45,11 +45,15 @@ class ForeignTargetWatch:
         self.p = params
         self.recent: deque[tuple[int, Vec3, float]] = deque(maxlen=MAX_REMEMBERED)
         """(autopilot ms, position, speed) of each target sent."""
-        self.strikes = 0
-        """Foreign reports among the latest ``2 reports - 1``."""
         self._latest: deque[bool] = deque(maxlen=2 * params.reports - 1)
+        """Whether each of the latest ``2 reports - 1`` reports was foreign."""
         self.foreign_reports = 0
         self.tripped: str | None = None
+
+    @property
+    def strikes(self) -> int:
+        """Foreign reports among the latest ``2 reports - 1``."""
+        return sum(self._latest)
 
     def sent(self, ms: int, pos_m: Vec3, speed_m_s: float) -> None:
         """A target (or hold) for frame ``ms`` went out."""
@@ -62,7 +66,6 @@ class ForeignTargetWatch:
         oldest = ms - self.p.window_s * MS_PER_S
         if ms < self.recent[0][0] or self.recent[-1][0] < oldest:
             self._latest.clear()
-            self.strikes = 0
             return None  # before our first target (the take-off), or we sent none lately: nothing to compare
         best = math.inf
         for t_ms, pos, speed in reversed(self.recent):
@@ -72,7 +75,6 @@ class ForeignTargetWatch:
             best = min(best, _dist(pos, pos_m) - speed * age_s)
         foreign = best > self.p.tolerance_m
         self._latest.append(foreign)
-        self.strikes = sum(self._latest)
         if not foreign:
             return None
         self.foreign_reports += 1

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +77,17 @@ class _Lines:
         raise AssertionError(f"no line matching {pattern!r}; MAVProxy printed:\n{''.join(self.seen[-40:])}")
 
 
+def _console(mp: subprocess.Popen) -> Callable[[str], None]:
+    """Type a command line into MAVProxy's console."""
+
+    def say(cmd: str) -> None:
+        assert mp.stdin is not None
+        mp.stdin.write(cmd + "\n")
+        mp.stdin.flush()
+
+    return say
+
+
 def _start_mavproxy(port: int, state_dir: Path, modules: str) -> subprocess.Popen:
     """Headless MAVProxy on ``udpin`` ``port`` with these modules, driven through its stdin."""
     return subprocess.Popen(
@@ -116,10 +128,7 @@ def test_mavproxy_connects_guided_arm_and_param_set(start_sitl, tmp_path: Path) 
     mp = _start_mavproxy(gcs_port, tmp_path, "link,log,wp,rally,fence,param,arm,mode,misc,cmdlong,battery,rc,relay")
     out = _Lines(mp.stdout)
 
-    def say(cmd: str) -> None:
-        assert mp.stdin is not None
-        mp.stdin.write(cmd + "\n")
-        mp.stdin.flush()
+    say = _console(mp)
 
     try:
         with MavClient(check_port) as check:
@@ -361,10 +370,7 @@ def test_mavproxy_flies_each_shipped_mission_in_auto(start_sitl, tmp_path: Path,
     mp = _start_mavproxy(gcs_port, tmp_path, "link,wp,param,arm,mode,misc,cmdlong")
     out = _Lines(mp.stdout)
 
-    def say(cmd: str) -> None:
-        assert mp.stdin is not None
-        mp.stdin.write(cmd + "\n")
-        mp.stdin.flush()
+    say = _console(mp)
 
     try:
         with MavClient(check_port) as check:

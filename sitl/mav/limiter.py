@@ -12,6 +12,7 @@ is admissible and reached again. Independent of the autopilot: it reads only ``V
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from flightcore.records import ZERO3, Target, Vec3
 from sitl import envelope as E
@@ -119,20 +120,19 @@ class GuidedLimiter:
                 return None
             self._engage(st)
             return self._emit(st.t_s)
-        tau = st.t_s - self.cmd_t_s
-        pos, vel = _at(cmd, tau)
-        acc = cmd.acc_m_s2
+        now = self.commanded(st.t_s)
+        assert now is not None
+        pos, vel, acc = now.pos_m, now.vel_m_s, now.acc_m_s2
         track = E.follow(env, self.track, self.kind, pos, vel, acc, self.dt_s)
         if not E.reached(env, track, self.kind, pos, vel, acc):
             self.track = track
             return self._emit(st.t_s)
         self.track = None
-        yaw = cmd.yaw_rad + cmd.yaw_rate_rad_s * tau
         if self.kind == E.Kind.ACC:
-            return Target(track.pos_m, track.vel_m_s, acc, yaw, cmd.yaw_rate_rad_s)
+            return replace(now, pos_m=track.pos_m, vel_m_s=track.vel_m_s)
         if self.kind == E.Kind.VEL:
-            return Target(track.pos_m, vel, acc, yaw, cmd.yaw_rate_rad_s)
-        return Target(pos, vel, acc, yaw, cmd.yaw_rate_rad_s)
+            return replace(now, pos_m=track.pos_m)
+        return now
 
     def commanded(self, t_s: float) -> Target | None:
         """The latest command as its sender gave it, propagated to vehicle time ``t_s`` (None: no command held).
