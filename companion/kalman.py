@@ -322,7 +322,12 @@ class PayloadKalman:
         dt = t_s - self._blend_t if math.isfinite(self._blend_t) else 0.0
         self._blend_t = t_s
         f = float(bank.x[0, 4])
-        w = self.gust_gate(f - self.f_slow(f, dt), dt)
+        slow = self.f_slow.y
+        # the slow part learns from forces within the detector's threshold of it only: a gust far above it would
+        # otherwise linger in the slow part and read as a gust of the other sign for several washouts after it
+        lim = self.p.gust_detect_n
+        f_in = f if not math.isfinite(slow) else min(slow + lim, max(slow - lim, f))
+        w = self.gust_gate(f - self.f_slow(f_in, dt), dt)
         if w >= self.p.gust_hold_weight:
             bank.x[1], bank.P[1] = bank.x[0], bank.P[0]
         self.gust_weight = w

@@ -101,7 +101,8 @@ class KalmanParams:
     """> 0: the half-weight force is at least this fraction of the envelope's recent peak (``GustGate``)."""
     gust_detect_memory_s: float = 20.0
     gust_washout_s: float = 5.0
-    """Two filters: washout of the detector's force (its static part is model mismatch, not gust)."""
+    """Two filters: washout of the detector's force (its static part is model mismatch, not gust); it learns
+    only from forces within ``gust_detect_n`` of its slow part, so that a strong gust does not linger in it."""
     gust_hold_weight: float = 0.5
     """Two filters: above this gust activity the calm filter is restarted from the fast one at every frame."""
     max_gap_s: float = 2.0

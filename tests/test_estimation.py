@@ -266,3 +266,21 @@ def test_noise_gate_closes_in_calm_air_and_opens_in_a_gust() -> None:
     assert after[0] > 0.9 and after[-1] < 0.01
     ungated = ImprovedLaw(cfg.model, load_config("paper_case1", sensors="ideal").law, law.reference)
     assert ungated.gate(0.0, dt) == 1.0
+
+
+def test_after_an_updraft_that_outweighs_the_vehicle_the_payload_calms_as_fast_as_off() -> None:
+    """Case 2 seed 203: a 36 N updraft lifts the vehicle 10 m with the thrust at its floor (54.7-57.5 s). Once
+    the gust has gone (60 s), the gust detector lets go within a few release times and the calm filter pins the
+    payload: its acceleration is below off's from 66 s on. Before, the detector's washout had learnt part of the
+    updraft as static mismatch and read its absence as a gust of the other sign for 10 s, during which the law,
+    on the fast filter's estimate, kept the payload ringing (RMS 1.0 m/s^2 at 66-70 s against off's 0.5)."""
+    off, imp = (run_one(RunSpec("case2", law, 203, sensors="ideal", keep_log=True)) for law in ("off", "improved"))
+    log = imp["log"]
+    ft, w = log["frame_t"], log["diag_gust_weight"]
+    assert np.mean(w[(ft >= 66.0) & (ft < 68.0)]) < 0.4  # 0.8 before
+
+    def rms_after(rec: dict) -> float:
+        t, a = rec["log"]["t"], rec["log"]["azp"]
+        return float(np.sqrt(np.mean(a[(t >= 66.0) & (t < 74.0)] ** 2)))
+
+    assert rms_after(imp) < 0.8 * rms_after(off)
