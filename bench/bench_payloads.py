@@ -6,12 +6,13 @@ Case 1 with the TRUE payload mass (sitl/scenarios/case1.toml [plant.payload] mas
 exact declaration (``model_mass_scale`` = the true scale; identification on as well) as the reference. At scale 1
 the two improved flights are the same flight, flown once. Prints, per scale and condition, the per-seed median and
 worst IAE_dyn reduction and the worst payload acceleration RMS over ``off`` of the same seed, the gap in points
-between the shipped and the exact declaration's medians; the identified payload mass at the end of the flight
-against the truth (median and worst relative error) and the first time after which it stays within
+between the shipped and the exact declaration's medians; the identified payload mass and stiffness at the end of
+the flight against the truth (median and worst relative error) and the first time after which the mass stays within
 ``CONVERGED_REL`` of the truth (median and worst; "never" if it does not); thrust saturation and crashes.
 
 Run: ``python bench/bench_payloads.py [--scales 0.5,0.75,1,1.25,1.5] [--sensors ideal] [--first-seed 200]
-[--seeds 10] [--workers 1]`` (about 20 s a flight on one loaded core: 140 flights for the default scales).
+[--seeds 10] [--workers 1] [--save FILE.json]`` (about 2 s a flight on one core once numba's cache is warm: the
+default's 140 flights in about 5 minutes).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ from mission.simulate import RunSpec, run_one  # noqa: E402
 
 CASE1_PAYLOAD_KG = 0.44
 """sitl/scenarios/case1.toml's [plant.payload] mass_kg (and paper_case1's declared payload_mass_kg)."""
+CASE1_STIFFNESS_N_M = 15.0
+"""sitl/scenarios/case1.toml's [plant.payload] stiffness_n_m (not scaled here)."""
 CASE1_THRUST_MAX_N = 60.0
 """sitl/scenarios/case1.toml's [plant.actuator] thrust_max_n."""
 SATURATION_MARGIN_N = 1e-6
@@ -43,12 +46,18 @@ PERCENT = 100.0
 SHIPPED, EXACT = "shipped declaration, identification on", "exact declaration"
 
 
+def _end_err(v: np.ndarray, truth: float) -> float:
+    """Relative error of a diagnostic's last finite value (nan: it never had one)."""
+    fin = np.isfinite(v)
+    return float(v[fin][-1] / truth - 1.0) if fin.any() else math.nan
+
+
 def _id_stats(log: dict, true_kg: float) -> tuple[float, float]:
     """Identified payload mass's relative error at the end of the flight, and the first frame time after which
     it stays within CONVERGED_REL of ``true_kg`` (inf: never)."""
     t, m = log["frame_t"], log["diag_id_mass_kg"]
     fin = np.isfinite(m)
-    end_err = float(m[fin][-1] / true_kg - 1.0) if fin.any() else math.nan
+    end_err = _end_err(m, true_kg)
     bad = ~(fin & (np.abs(m / np.where(fin, true_kg, 1.0) - 1.0) <= CONVERGED_REL))
     if bad[-1]:
         return end_err, math.inf
@@ -69,6 +78,7 @@ def _fly(job: tuple[float, int, str, str]) -> dict:
            "saturated_s": float(np.mean(thrust >= CASE1_THRUST_MAX_N - SATURATION_MARGIN_N)) * float(r["sim_s"])}
     if law == "improved":
         out["id_err"], out["id_conv_s"] = _id_stats(log, true_kg)
+        out["id_k_err"] = _end_err(log["diag_id_stiffness_n_m"], CASE1_STIFFNESS_N_M)
     return out
 
 
@@ -108,6 +118,7 @@ def main() -> int:
             red = [PERCENT * (1.0 - f["iae"] / o["iae"]) for f, o in zip(fl, off, strict=True)]
             acc = [f["acc"] / o["acc"] for f, o in zip(fl, off, strict=True)]
             errs = [abs(f["id_err"]) for f in fl]
+            k_errs = [abs(f["id_k_err"]) for f in fl]
             conv = [f["id_conv_s"] for f in fl]
             meds[cond] = statistics.median(red)
             print(f"  {cond:40s} IAE_dyn reduction median {meds[cond]:5.1f} %, worst {min(red):6.1f} % (seed "
@@ -115,7 +126,8 @@ def main() -> int:
                   f"{max(acc):.2f} (seed {seeds[acc.index(max(acc))]}) | identified mass at the end: |error| median "
                   f"{PERCENT * statistics.median(errs):.1f} %, worst {PERCENT * max(errs):.1f} %; within "
                   f"{PERCENT * CONVERGED_REL:.0f} % from median {_fmt_s(statistics.median(conv))}, worst "
-                  f"{_fmt_s(max(conv))}")
+                  f"{_fmt_s(max(conv))}; stiffness at the end: |error| median "
+                  f"{PERCENT * statistics.median(k_errs):.1f} %, worst {PERCENT * max(k_errs):.1f} %")
         every = [r for (s_, _, _), r in res.items() if s_ == sc]
         print(f"  gap (exact - shipped medians) {meds[EXACT] - meds[SHIPPED]:.1f} points | thrust peak "
               f"{max(r['thrust_peak_n'] for r in every):.1f} N of {CASE1_THRUST_MAX_N:.0f}, at the limit "
