@@ -41,24 +41,12 @@ import scipy.linalg  # noqa: E402
 import scipy.optimize  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 
-from companion.cascade_model import (  # noqa: E402
-    CM_PER_M,
-    II,
-    IQ,
-    IQA,
-    IQV,
-    IVZ,
-    IVZP,
-    IZ,
-    IZP,
-    CascadeGains,
-    linear_model,
-)
-from companion.model import AutopilotModel, load_config  # noqa: E402
+from companion.cascade_model import CM_PER_M, IF, IQ, IQA, IQV, IZ, IZP, CascadeGains, linear_model  # noqa: E402
+from companion.model import AutopilotModel, NominalModel  # noqa: E402
 from flightcore.missionfile import load_mission  # noqa: E402
-from mission.metrics import metrics_from_log  # noqa: E402
-from mission.simulate import RunSpec, run_one, vehicle_of  # noqa: E402
-from sitl.params import Scenario, load_scenario  # noqa: E402
+from mission.metrics import compute_metrics, metrics_from_log  # noqa: E402
+from mission.simulate import RunSpec, run_one  # noqa: E402
+from sitl.params import PlantParams, Scenario, load_scenario  # noqa: E402
 from sitl.plant import PlantConstants  # noqa: E402
 from sitl.sim import run  # noqa: E402
 
@@ -80,45 +68,36 @@ WZ = 2
 """Vertical axis of the logged wind and state."""
 
 
-def continuous(g: CascadeGains, c: PlantConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A, B, E) of x' = A x + B u + E f: u the shaped target's jerk, f = (gust force on the UAV, on the
-    payload) in N; the plant's true masses, spring and damping."""
-    pa, ia, kv, kp = g.accel_p_n_per_m_s2, g.accel_i_n_per_m_s, g.vel_p_1_s, g.pos_p_1_s
-    a_t = np.zeros(N_X)  # the cascade's acceleration target, a row on the state
-    a_t[[IQA, IQV, IVZ, IQ, IZ]] = 1.0, kv, -kv, kv * kp, -kv * kp
-    spring = np.zeros(N_X)  # spring + damper force on the payload, a row on the state
-    spring[[IZ, IZP, IVZ, IVZP]] = c.kp, -c.kp, c.cp, -c.cp
-    # m a = Pa (a_t - a) + I - spring + F_uav  =>  a = (Pa a_t + I - spring + F_uav) / (m + Pa)
-    i_row = np.zeros(N_X)
-    i_row[II] = 1.0
-    acc = (pa * a_t + i_row - spring) / (c.m + pa)
-    a = np.zeros((N_X, N_X))
-    a[IZ, IVZ] = 1.0
-    a[IVZ] = acc
-    a[IZP, IVZP] = 1.0
-    a[IVZP] = spring / c.mp
-    a[II] = ia * (a_t - acc)
-    a[IQ, IQV] = 1.0
-    a[IQV, IQA] = 1.0
-    b = np.zeros(N_X)
-    b[IQA] = 1.0
-    e = np.zeros((N_X, 2))
-    e[IVZ, 0] = 1.0 / (c.m + pa)
-    e[II, 0] = -ia / (c.m + pa)
-    e[IVZP, 1] = 1.0 / c.mp
-    return a, b, e
+def continuous(g: CascadeGains, p: PlantParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, E) of x' = A x + B u + E f: ``cascade_model.linear_model`` of the plant's true vehicle, its gust
+    state turned into the input f, the gust's drag on the UAV (N; the payload's share follows from the drag
+    areas, as there)."""
+    if p.payload.damping_n_s_m != 0.0:
+        raise ValueError("the cascade's linear model has no attachment damping; this plant has some")
+    aero = p.aero
+    truth = NominalModel(uav_mass_kg=p.body.mass_kg, payload_mass_kg=p.payload.mass_kg,
+                         stiffness_n_m=p.payload.stiffness_n_m, rest_length_m=p.payload.rest_length_m,
+                         g_m_s2=p.body.g_m_s2, air_density_kg_m3=aero.air_density_kg_m3,
+                         uav_drag_cd_area_m2=aero.uav_cd * aero.uav_area_z_m2,
+                         payload_drag_cd_area_m2=aero.payload_cd * aero.payload_area_z_m2,
+                         thrust_max_n=p.actuator.thrust_max_n)
+    a, b = linear_model(g, truth, GUST_TAU_UNUSED_S)
+    return a[:N_X, :N_X], b[:N_X], a[:N_X, IF]
 
+
+GUST_TAU_UNUSED_S = 1.0
+"""``linear_model``'s gust correlation time: it sets only the gust state's own row, which is dropped here."""
 
 
 def discrete(a: np.ndarray, b: np.ndarray, e: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation of (A, [B E]) over ``dt`` (s)."""
-    n, m = N_X, 3
-    big = np.zeros((n + m, n + m))
+    n = N_X
+    big = np.zeros((n + 2, n + 2))
     big[:n, :n] = a * dt
     big[:n, n] = b * dt
-    big[:n, n + 1:] = e * dt
+    big[:n, n + 1] = e * dt
     x = scipy.linalg.expm(big)
-    return x[:n, :n], x[:n, n], x[:n, n + 1:]
+    return x[:n, :n], x[:n, n], x[:n, n + 1]
 
 
 def simulate_free(ad: np.ndarray, ed: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -126,7 +105,7 @@ def simulate_free(ad: np.ndarray, ed: np.ndarray, f: np.ndarray) -> np.ndarray:
     x = np.zeros(N_X)
     out = np.empty(len(f))
     for k in range(len(f)):
-        x = ad @ x + ed @ f[k]
+        x = ad @ x + ed * f[k]
         out[k] = x[IZP]
     return out
 
@@ -153,7 +132,7 @@ def optimal_iae(ad: np.ndarray, bd: np.ndarray, ed: np.ndarray, f: np.ndarray, j
                 cols.append(col[:-1] + ix + j)
                 vals.append(np.full(n - 1, -ad[i, j]))
     a_eq = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n * N_X, nv))
-    b_eq = (f @ ed.T).ravel()
+    b_eq = np.outer(f, ed).ravel()
     # |z_p,k| <= s_k
     r = np.arange(n)
     sel = sp.csr_matrix((np.ones(n), (r, col + ix + IZP)), shape=(n, nv))
@@ -179,19 +158,18 @@ def optimal_iae(ad: np.ndarray, bd: np.ndarray, ed: np.ndarray, f: np.ndarray, j
 
 
 def gust_forces(log: dict, c: PlantConstants, t_grid: np.ndarray) -> np.ndarray:
-    """The gust's drag on the UAV and the payload (N) at ``t_grid``, from the logged vertical air velocity with the
-    bodies still (the bodies' own motion is a small damping, left out)."""
+    """The gust's drag on the UAV (N) at ``t_grid``, from the logged vertical air velocity with the UAV still (its
+    own motion is a small damping, left out)."""
     w = np.interp(t_grid, log["t"], log["wind"][:, WZ])
-    q = w * np.abs(w)
-    return np.column_stack([c.kd_z * q, c.kd_zp * q])
+    return c.kd_z * w * np.abs(w)
 
 
 def window_iae(log: dict, t0: float, t1: float) -> float:
-    """The flight's IAE_dyn over [t0, t1] (m s), as ``mission.metrics`` integrates it."""
-    t = log["t"]
-    dev = np.abs(log["state"][:, 6] - (log["ref"][:, 2] - float(log["rest_length_m"]) - float(log["sag_m"])))
-    keep = (t >= t0) & (t <= t1)
-    return float(np.trapezoid(dev[keep], t[keep]))
+    """The flight's IAE_dyn over [t0, t1] (m s), by ``mission.metrics``."""
+    keep = (log["t"] >= t0) & (log["t"] <= t1)
+    return compute_metrics(log["t"][keep], log["state"][keep, 6], log["azp"][keep], log["state"][keep, 0:3],
+                           log["ref"][keep, 0:3], float(log["rest_length_m"]), float(log["sag_m"]),
+                           t0).iae_dyn_m_s
 
 
 class PlannedOffset:
@@ -248,12 +226,6 @@ def main() -> int:
                                                       WPNAV_ACCEL_Z=apm.WPNAV_ACCEL_Z * a.relax)}
     print(f"{a.scenario}: PSC_JERK_Z {apm.PSC_JERK_Z} m/s^3, WPNAV_ACCEL_Z {apm.WPNAV_ACCEL_Z} cm/s^2; "
           f"window {t0:.0f}-{t1:.0f} s; thrust scale {sc.plant.actuator.thrust_max_n} N")
-    g0 = CascadeGains.from_autopilot(apm, sc.plant.actuator.thrust_max_n)
-    a_comp, b_comp = linear_model(g0, load_config(vehicle_of(sc, None)).model, 1.0)
-    a_own, b_own, _ = continuous(g0, c)
-    print(f"this model against the companion's (its declared vehicle): max |A - A_companion| "
-          f"{np.abs(a_comp[:N_X, :N_X] - a_own).max():.1e}, max |B - B_companion| "
-          f"{np.abs(b_comp[:N_X] - b_own).max():.1e}")
     bounds: dict[str, list[float]] = {k: [] for k in rows}
     for seed in range(a.first_seed, a.first_seed + a.seeds):
         off = run_one(RunSpec(a.scenario, "off", seed, keep_log=True))
@@ -262,7 +234,7 @@ def main() -> int:
         line = [f"seed {seed}: off IAE_dyn {off['iae_dyn_m_s']:.3f} m s (window {window_iae(log, t0, t1):.3f}"]
         for name, m in rows.items():
             g = CascadeGains.from_autopilot(m, sc.plant.actuator.thrust_max_n)
-            ad, bd, ed = discrete(*continuous(g, c), DT_S)
+            ad, bd, ed = discrete(*continuous(g, sc.plant), DT_S)
             if name == "default":
                 line[0] += f", linear model {float(np.sum(np.abs(simulate_free(ad, ed, f))) * DT_S):.3f})"
             best, plan = optimal_iae(ad, bd, ed, f, SHAPING_MARGIN * m.PSC_JERK_Z,
