@@ -25,6 +25,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion.supervisor import INPUTS  # noqa: E402
+from mission.metrics import dyn_deviation_m  # noqa: E402
 from mission.simulate import RunSpec, run_many  # noqa: E402
 from sitl.autopilot import THRUST_FLOOR_N  # noqa: E402
 
@@ -60,7 +61,7 @@ def floor_episode(t: np.ndarray, thrust_n: np.ndarray) -> tuple[float, float, fl
 def iae_split(log: dict, episode: tuple[float, float, float] | None) -> tuple[float, ...]:
     """IAE_dyn (m s) in total and before / in the lift / in the recovery / after, around the episode."""
     t, zp = log["t"], log["state"][:, 6]
-    dev = np.abs(zp - (log["ref"][:, 2] - float(log["rest_length_m"]) - float(log["sag_m"])))
+    dev = dyn_deviation_m(zp, log["ref"][:, 2], float(log["rest_length_m"]), float(log["sag_m"]))
     total = float(np.trapezoid(dev, t))
     if episode is None:
         return total, total, 0.0, 0.0, 0.0

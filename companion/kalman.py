@@ -216,9 +216,7 @@ class PayloadKalman:
             self.Qcs.append(np.diag(q))
         self.bank = KalmanBank(len(self.Qcs), n)
         """Filter 0 is the fast (gust) one, filter 1 (if any) the calm one."""
-        self.gust_gate = GustGate(params.gust_detect_n, params.gust_release_s, params.gust_detect_ratio,
-                                  params.gust_detect_memory_s)
-        self.f_slow = LowPass(params.gust_washout_s)
+        self.gust_gate, self.f_slow = self._gust_detector(params)
         self.gust_weight = 1.0
         self._blend_t = -math.inf
         self.restarts = 0
@@ -237,6 +235,11 @@ class PayloadKalman:
         self.late_samples = 0
         self.rejected_samples = 0
 
+    @staticmethod
+    def _gust_detector(p: KalmanParams) -> tuple[GustGate, LowPass]:
+        """A fresh gust gate and the washout of its force (at start and at every restart)."""
+        gate = GustGate(p.gust_detect_n, p.gust_release_s, p.gust_detect_ratio, p.gust_detect_memory_s)
+        return gate, LowPass(p.gust_washout_s)
     def set_model(self, model: NominalModel) -> None:
         """Estimate on from now with this model (an identified payload), without a jump in what the filters
         explain: the static "gust force" that the old model's mismatch left (the detector's washed-out part) is
@@ -285,8 +288,7 @@ class PayloadKalman:
         self.bank.P[:] = np.diag(p0[: self.n])
         self._t = min(tel.pos_t_s, tel.vel_t_s)
         self._seen = (-math.inf, -math.inf, -math.inf)
-        self.gust_gate = GustGate(p.gust_detect_n, p.gust_release_s, p.gust_detect_ratio, p.gust_detect_memory_s)
-        self.f_slow = LowPass(p.gust_washout_s)
+        self.gust_gate, self.f_slow = self._gust_detector(p)
         self._blend_t = -math.inf
         self._started = True
 

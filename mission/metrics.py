@@ -46,6 +46,12 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
 
 
+def dyn_deviation_m(zp_m: np.ndarray, z_d_m: np.ndarray, rest_length_m: float, sag_m: float) -> np.ndarray:
+    """|z_p - (z_d - l_b - delta)| (m): the payload's distance from its static hanging position under the
+    reference, the integrand of IAE_dyn."""
+    return np.abs(zp_m - (z_d_m - rest_length_m - sag_m))
+
+
 def compute_metrics(
     t_s: np.ndarray,
     zp_m: np.ndarray,
@@ -67,7 +73,7 @@ def compute_metrics(
     """
     z_d = ref_pos_m[:, 2]
     dev_lit = np.abs(zp_m - (z_d - rest_length_m))
-    dev_dyn = np.abs(zp_m - (z_d - rest_length_m - sag_m))
+    dev_dyn = dyn_deviation_m(zp_m, z_d, rest_length_m, sag_m)
     after = t_s >= acc_from_s
     track = np.linalg.norm(uav_pos_m - ref_pos_m, axis=1)
     obs = math.nan
