@@ -74,6 +74,7 @@ from companion.plan import (
     start_record,
 )
 from companion.session import AutopilotSession
+from flightcore.heap import freeze_heap
 
 __all__ = [
     "DEFAULT_ENDPOINT", "DEFAULT_HANDOVER_M", "EXIT_ABORTED", "EXIT_ERROR", "EXIT_LINK_LOST", "EXIT_OK",
@@ -112,19 +113,16 @@ class CompanionDaemon:
         self.start = FlightStart(plan, self.session, log, opts.resume)
         self.phase = Phase.CONNECT
         self.exit_code: int | None = None
-        self.stop_requested = False
+        self.stop_requested = self.seen_guided = self.taken_over = self.sync_started = False
         self.previous = log.previous
-        self.seen_guided = False
-        self.taken_over = False
         self.thrust_max_n = plan.config.model.thrust_max_n
-        self.sync_started = False
         self.sync_since_ms: int | None = None
         """Autopilot time of the first frame in sync (the sync deadlines count frame time)."""
         self.link_lost_wall: float | None = None
         self.resume_phase: Phase | None = None
         self.prev_frame_ms: int | None = None
         self.last_frame_ms: int | None = None
-        self.frames = 0
+        self.frames = self.frames_skipped = 0
 
     # the parts' state, under the names tests and benches read (and set)
     ap = _part_attr("session", "ap")
@@ -167,8 +165,8 @@ class CompanionDaemon:
     def _end_record(self) -> EndRecord:
         s, m = self.session, self.mission
         return EndRecord(
-            exit_code=self.exit_code, phase=self.phase.value, frames=self.frames, targets_sent=m.targets_sent,
-            non_finite_targets=m.non_finite_targets, bad_datagrams=self.link.bad_datagrams,
+            exit_code=self.exit_code, phase=self.phase.value, frames=self.frames, frames_skipped=self.frames_skipped,
+            targets_sent=m.targets_sent, non_finite_targets=m.non_finite_targets, bad_datagrams=self.link.bad_datagrams,
             rx_datagrams=self.link.rx_datagrams, rx_messages=self.link.rx_messages,
             foreign_messages=s.foreign_messages, spoofed_messages=s.spoofed_messages,
             non_finite_samples=self.non_finite_samples, latency_us=m.latency.summary_us(),
@@ -193,6 +191,9 @@ class CompanionDaemon:
                     self.finish(EXIT_OK, "stopped by signal")
                     break
                 msgs, s.backlog = (s.backlog, []) if s.backlog else (s.receive(POLL_S), [])
+                if not self.lockstep:  # behind in real time: the newest frame only
+                    msgs, skipped = mio.newest_frame_only(msgs, s.from_autopilot)
+                    self.frames_skipped += skipped
                 for m in msgs:
                     self._dispatch(m)
                     if self.exit_code is not None:
@@ -345,13 +346,12 @@ class CompanionDaemon:
         self._step(obs, ms, m)
 
     def _start_flight(self, ms: int) -> None:
-        """Take off, or take over a vehicle found armed: all on this frame (``companion.flight_start``).
-
-        In real time the compiled kernels are loaded first (``pipeline.warm_up``), on the ground: on the first
-        mission frame their second held the take-off as stale telemetry. In lockstep the autopilot waits for us
-        and nothing is warmed (a lockstep flight stays what it was)."""
+        """Take off, or take over a vehicle found armed, on this frame (``companion.flight_start``). In real time
+        the compiled kernels are loaded first, on the ground (``pipeline.warm_up``: on the first mission frame
+        their second held the take-off as stale telemetry); in lockstep the autopilot waits for us."""
         if not self.lockstep:
             warm_up(self.plan.config, self.plan.reference, self.opts.attenuation, self.opts.estimator)
+        freeze_heap()  # no 300 ms garbage collection of the start-up's objects in the air
         if not self.armed:
             self._step(self.start.take_off(ms, self.autopilot), ms)
             return

@@ -196,6 +196,8 @@ class EndRecord(LogRecord):
     exit_code: int | None
     phase: str
     frames: int
+    frames_skipped: int
+    """Real-time frames read in a batch behind a newer one and not acted on (the companion was behind)."""
     targets_sent: int
     non_finite_targets: int
     bad_datagrams: int

@@ -20,7 +20,7 @@ import os
 import select
 import socket
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 only if set before its import
@@ -212,6 +212,22 @@ class MavlinkLink:
 
 
 # ---------------------------------------------------------------- pure translation
+def newest_frame_only(msgs: list[Any], ours: Callable[[Any], bool]) -> tuple[list[Any], int]:
+    """The batch without the autopilot's SYSTEM_TIME frames but its last (``ours``: from the autopilot), and how
+    many were dropped. In real time a companion that fell behind (starved, or stopped) reads several frames at
+    once: working through each would cost a pipeline step apiece and send targets for moments already gone, so
+    it acts on the newest one only, with every sample the batch carried (they are all dispatched, in order).
+    The newest gets ``behind_s``, how much older the oldest frame of the batch is (s): the supervisor counts its
+    delay as that one's, so a stall reads as the same delay as when every frame was worked through."""
+    frames = [i for i, m in enumerate(msgs) if m.get_type() == "SYSTEM_TIME" and ours(m)]
+    if len(frames) < 2:
+        return msgs, 0
+    newest = msgs[frames[-1]]
+    newest.behind_s = (newest.time_boot_ms - msgs[frames[0]].time_boot_ms) / MS_PER_S
+    stale = set(frames[:-1])
+    return [m for i, m in enumerate(msgs) if i not in stale], len(stale)
+
+
 def ms_to_s(ms: int) -> float:
     return ms / MS_PER_S
 

@@ -160,10 +160,13 @@ class MissionStep:
         """The pipeline's target, always finite; a divergence (or a non-finite target) switches the law off.
 
         In real time the supervisor sees when the frame arrived (on the frame's clock: the receive instant
-        minus the frame's own time is its delay plus a constant offset) and our previous processing lag."""
+        minus the frame's own time is its delay plus a constant offset) and our previous processing lag; a
+        frame read behind older ones (``mavlink_io.newest_frame_only``) is as late as the oldest of them."""
         arrival, lag = None, 0.0  # in lockstep neither means anything: the simulation waits for us
         if frame_msg is not None and not self.lockstep():
             arrival, lag = getattr(frame_msg, "rx_s", None), self.last_lag_s
+            if arrival is not None:
+                arrival += getattr(frame_msg, "behind_s", 0.0)
         target = self.pipeline.on_frame(tel, arrival, lag)
         reason = self.divergence.update(self.pipeline.estimate)
         if not target.is_finite():

@@ -19,6 +19,7 @@ a short stall rather than a second, and the flight is no longer reproducible.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -26,8 +27,9 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -158,6 +160,26 @@ def child_env() -> dict[str, str]:
     return env
 
 
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM held until the block ends, then raised as they came: a KeyboardInterrupt inside
+    ``subprocess.Popen`` leaves the child it forked running with no Popen to stop it (an orphan SITL), so the
+    processes a flight starts are all known before a signal can stop it. Only the main thread has handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    held = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda n, _f: caught.append(n)) for s in held}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if caught:
+            signal.raise_signal(caught[0])  # to the handler the caller had (KeyboardInterrupt, Terminated)
+
+
 def stop_process(p: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> int:
     """SIGTERM, then SIGKILL if it has not gone within ``timeout_s``; the exit status."""
     if p.poll() is None:
@@ -201,6 +223,10 @@ class Flight:
         return [p for p in (self.comp, self.relay, self.sitl) if p is not None]
 
     def start(self) -> None:
+        with signals_deferred():
+            self._start()
+
+    def _start(self) -> None:
         d = self.spec.run_dir
         d.mkdir(parents=True, exist_ok=True)
         port = free_udp_port()

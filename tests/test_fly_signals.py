@@ -55,3 +55,17 @@ def test_fly_stops_its_children_on_a_signal(tmp_path: Path, sig: int, code: int)
             p.kill()
     assert p.returncode == code, err[-2000:]
     assert not [k for k in kids if _alive(k)], "children left running"
+
+
+def test_a_signal_while_processes_start_is_raised_once_they_are_known() -> None:
+    """``signals_deferred``: the SIGINT that comes while a flight starts its processes is held, then raised."""
+    from mission.fly import signals_deferred
+
+    reached_end = False
+    with pytest.raises(KeyboardInterrupt), signals_deferred():
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(1000):  # the interpreter runs handlers between bytecodes: ours only records it
+            pass
+        reached_end = True
+    assert reached_end
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -39,6 +39,10 @@ MISSION = """QGC WPL 110
 """Take off to 3 m (3.75 s at 1.5 m/s), hold, land: the land time is 3.75 s + hold."""
 CLIMB_S = 3.75
 FLIGHT_TIMEOUT_S = 90.0
+HOLD_TOL_M = 0.75
+"""How far a killed companion's vehicle may move while it holds: its stop from the correction's speed (up to about
+0.8 m/s in the gust, 0.3 m at 1 m/s/s) and the gust's push on a held vehicle (0.015-0.38 m in eight runs of the
+five-stage case under load 4.4); a vehicle that flew on with the last target's velocity would be metres away."""
 LINK_WAIT_S = 2.0
 HEARTBEAT_TIMEOUT_S = 1.0
 DEAD_MAN_S = 2.0
@@ -281,8 +285,8 @@ def test_companion_killed_and_restarted_holds_then_lands_at_the_mission_time(pro
 @pytest.mark.parametrize("mission, t_kill_s", [("short", CLIMB_S + 2.0), ("five_stage", 36.0)])
 def test_companion_killed_the_autopilot_holds_then_lands_by_itself(procs: Procs, mission: str, t_kill_s: float) -> None:
     """No companion restart: the SITL's GUID_TIMEOUT (set by the companion to 0.2 s) stops the vehicle where it
-    is, and PLD_FS_GUID_TIME (set to ``land_after_s``) lands it; the height stays within 0.5 m until LAND. The
-    five-stage mission is killed in its gust window (case 1: 30-45 s), mid-correction."""
+    is, and PLD_FS_GUID_TIME (set to ``land_after_s``) lands it; the height stays within ``HOLD_TOL_M`` until
+    LAND. The five-stage mission is killed in its gust window (case 1: 30-45 s), mid-correction."""
     land_after_s = 3.0
     if mission == "short":
         procs.mission.write_text(MISSION.format(hold=60.0))
@@ -316,7 +320,7 @@ def test_companion_killed_the_autopilot_holds_then_lands_by_itself(procs: Procs,
     z_kill = np.interp(t_last, truth["t_s"], truth["z"])
     dz_max = float(np.max(np.abs(truth["z"][before] - z_kill)))
     print(f"held within {dz_max:.3f} m of {z_kill:.2f} m; LAND {t_land - t_last:.2f} s after the last target")
-    assert dz_max < 0.5
+    assert dz_max < HOLD_TOL_M
     assert truth["z"][-1] < 0.1
 
 

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from flightcore.heap import freeze_heap
 from flightcore.rotlog import LogCap
 from flightcore.wire import SYSTEM_ID, mavlink
 from flightcore.wire.endpoint import Endpoint
@@ -179,6 +180,7 @@ class SitlServer:
         """Run until ``stop`` is set or ``duration_s`` of simulation time has passed."""
         c = self.copter
         end_us = None if self.opts.duration_s is None else round(self.opts.duration_s * 1e6)
+        freeze_heap()  # no 300 ms garbage collection of the start-up's objects mid-flight
         self.pacer.sync(self.now_us)
         cpu0 = time.process_time()
         try:
