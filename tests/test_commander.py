@@ -42,6 +42,8 @@ COMPANION = 1
 ROGUE_NORTH_M = 30.0
 """The attacker's target: 30 m north at 3 m (inside the fence and the jump limit: the SITL would take it)."""
 ROGUE_STEP_M = 5.0
+LOG_CHECK_S = 0.25
+"""How often the rogue loop reads the companion's log for the warning."""
 """Where the attacker sends an autopilot that obeys it (a 30 m step makes this SITL's controller diverge)."""
 ON_COURSE_M = 0.5
 """Largest horizontal distance from the hold point over (0, 0) accepted for a vehicle that was not diverted."""
@@ -222,10 +224,13 @@ def test_companion_lands_when_the_autopilot_obeys_another_commander(procs: Procs
         comp = procs.companion(port, 300.0)
         procs.wait(lambda r: r["type"] == "frame" and r["sent"] == "target" and r["t"] > 5.0, "the hold")
         deadline = time.monotonic() + 20.0
+        check = time.monotonic()
         while time.monotonic() < deadline and comp.poll() is None:
             rogue.position_target(0, POS_ONLY, pos=(ROGUE_STEP_M, 0.0, -3.0))
-            if any(r["type"] == "event" and "did not send" in r["text"] for r in procs.records()):
-                break
+            if time.monotonic() >= check:  # the whole log is read: not every send (under load the rogue would
+                check = time.monotonic() + LOG_CHECK_S  # slow below the companion's rate and never be held)
+                if any(r["type"] == "event" and "did not send" in r["text"] for r in procs.records()):
+                    break
             time.sleep(0.002)
         assert comp.wait(TIMEOUT_S) == EXIT_TAKEN_OVER
     recs = procs.records()
