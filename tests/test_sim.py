@@ -132,7 +132,7 @@ def test_lean_angle_does_not_follow_a_collapsing_thrust(floor: float) -> None:
     s = hover_state(sc.plant)
     ap = Autopilot(ap_params, sc.plant, s)
     ap.set_target(Target((s[0] + 0.05, s[1], s[2] - 20.0)), 0.0)
-    for k in range(200):  # the command filter settles on the desired angle
+    for k in range(500):  # the command filter settles on the desired angle (1 s: its acceleration is limited)
         u1, *_ = ap.update(k * ap.dt_s, s)
     assert u1 < 1.0
     tilt = max(abs(a) for a in ap.last_att_cmd[:2])
