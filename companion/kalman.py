@@ -1,9 +1,7 @@
 """The payload Kalman filter: [z, vz, z_p, vz_p, F_gust] from position, velocity, IMU, attitude and thrust.
 
-``KalmanBank`` is the textbook filter on small dense arrays (predict; update in Joseph form, as filterpy's
-``KalmanFilter``), several filters of one model stepped together. Its two steps are compiled with numba
-(``cache=True``): on 5x5 arrays NumPy's per-call overhead, not arithmetic, dominated (29 us per frame for the
-two-filter bank in NumPy calls, against 50 us for two filterpy filters before that).
+The filters themselves (``KalmanBank``, compiled) are in ``companion.kalman_bank``; this module holds the payload's
+model, the samples' bookkeeping and the blend of a fast and a calm filter.
 """
 
 from __future__ import annotations
@@ -12,7 +10,6 @@ import math
 
 import numpy as np
 import scipy.linalg
-from numba import njit
 
 from companion.estimators import (
     DT_KEY_SCALE,
@@ -24,6 +21,7 @@ from companion.estimators import (
     vertical_inputs,
 )
 from companion.filters import GustGate, LowPass
+from companion.kalman_bank import KalmanBank, estimate_now
 from companion.model import KalmanParams, NominalModel
 from flightcore.records import Telemetry
 
@@ -36,106 +34,6 @@ def _sample_time(row: tuple[float, int, float]) -> float:
     return row[0]
 
 
-@njit(cache=True, inline="always")
-def _mm(a, b):  # noqa: ANN001, ANN202
-    """a @ b as plain loops: on 5x5 arrays a BLAS call costs more than its arithmetic."""
-    p, q = a.shape
-    r = b.shape[1]
-    out = np.zeros((p, r))
-    for i in range(p):
-        for k in range(q):
-            aik = a[i, k]
-            for j in range(r):
-                out[i, j] += aik * b[k, j]
-    return out
-
-
-@njit(cache=True)
-def _mv(a, v):  # noqa: ANN001, ANN202
-    """a @ v (matrix times vector) as plain loops."""
-    p, q = a.shape
-    out = np.zeros(p)
-    for i in range(p):
-        acc = 0.0
-        for k in range(q):
-            acc += a[i, k] * v[k]
-        out[i] = acc
-    return out
-
-
-@njit(cache=True)
-def _predict(x, P, F, B, u, Q):  # noqa: ANN001, ANN202, N803
-    """x_j <- F x_j + B u and P_j <- F P_j F^T + Q_j for every filter j of the bank (in place)."""
-    bu = _mv(B, u)
-    for j in range(x.shape[0]):
-        x[j] = _mv(F, x[j]) + bu
-        P[j] = _mm(_mm(F, P[j]), F.T) + Q[j]
-
-
-@njit(cache=True)
-def _update(x, P, z, R, H, eye):  # noqa: ANN001, ANN202, N803
-    """Joseph-form update of every filter with measurement z (m,) of rows H (m, n) and covariance R (m, m), in
-    place; returns the innovations (size, m), the inverses of their covariances (size, m, m) and the normalised
-    innovations squared y^T S^-1 y (size,)."""
-    size = x.shape[0]
-    m = z.shape[0]
-    ys = np.empty((size, m))
-    sis = np.empty((size, m, m))
-    nis = np.empty(size)
-    for j in range(size):
-        y = z - _mv(H, x[j])
-        pht = _mm(P[j], H.T)
-        si = np.linalg.inv(_mm(H, pht) + R)
-        k = _mm(pht, si)
-        x[j] = x[j] + _mv(k, y)
-        i_kh = eye - _mm(k, H)
-        P[j] = _mm(_mm(i_kh, P[j]), i_kh.T) + _mm(_mm(k, R), k.T)
-        ys[j] = y
-        sis[j] = si
-        nis[j] = y @ _mv(si, y)
-    return ys, sis, nis
-
-
-@njit(cache=True)
-def _estimate_now(x, w, phi, gam, u, ahead):  # noqa: ANN001, ANN202
-    """[z, vz, z_p, vz_p, F_gust] of the blend w x_0 + (1 - w) x_1 of a bank's two filters (x_0 for one),
-    predicted ahead by (phi, gam) with the inputs u when ``ahead``."""
-    xb = x[0].copy() if x.shape[0] == 1 else w * x[0] + (1.0 - w) * x[1]
-    if ahead:
-        xb = _mv(phi, xb) + _mv(gam, u)
-    return xb[0], xb[1], xb[2], xb[3], xb[4]
-
-
-class KalmanBank:
-    """``size`` linear Kalman filters sharing their model (F, B, H, R) but not their process noise Q, stepped
-    together: x' = F x + B u + w (cov Q_j), z = H x + v (cov R). ``x`` (size, n), ``P`` (size, n, n).
-
-    After ``update``: ``y`` (size, m) the innovations, ``SI`` (size, m, m) the inverses of their covariances,
-    ``nis`` (size,) the normalised innovations squared.
-    The update is in Joseph form, as filterpy's ``KalmanFilter``.
-    """
-
-    __slots__ = ("x", "P", "y", "SI", "nis", "_eye")
-
-    def __init__(self, size: int, n: int) -> None:
-        self.x = np.zeros((size, n))
-        self.P = np.broadcast_to(np.eye(n), (size, n, n)).copy()
-        self.y = np.zeros((size, 0))
-        self.SI = np.zeros((size, 0, 0))
-        self.nis = np.zeros(size)
-        self._eye = np.eye(n)
-
-    @property
-    def size(self) -> int:
-        return self.x.shape[0]
-
-    def predict(self, F: np.ndarray, B: np.ndarray, u: np.ndarray, Q: np.ndarray) -> None:  # noqa: N803
-        _predict(self.x, self.P, F, B, u, Q)
-
-    def update(self, z: np.ndarray, R: np.ndarray, H: np.ndarray) -> None:  # noqa: N803
-        self.y, self.SI, self.nis = _update(self.x, self.P, z, R, H, self._eye)
-
-
 def kalman_model(model: NominalModel, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous A, B and the net-force row H_N of x = [z, vz, z_p, vz_p, F_gust(, dF_gust/dt)].
 
@@ -144,7 +42,9 @@ def kalman_model(model: NominalModel, p: KalmanParams) -> tuple[np.ndarray, np.n
     IMU and the thrust sample together give the instantaneous net force on the UAV,
     N = u - m (a_z + g) - k_u vz |vz| = f_s - F_gust, measured with row H_N (plus the preload k l_b).
     F_gust is a random walk, a first-order Gauss-Markov process (gust_force_tau_s > 0) or a critically damped
-    second-order process (gust_force_omega_rad_s > 0, which adds its rate as a sixth state).
+    second-order process (gust_force_omega_rad_s > 0, which adds its rate as a sixth state). With
+    accel_bias_std_m_s2 > 0 the accelerometer's vertical bias b is the last state: the UAV accelerates at a_z - b
+    and the measured net force reads N - m b.
     """
     mp, k, c, lb, g = (
         model.payload_mass_kg,
@@ -155,12 +55,12 @@ def kalman_model(model: NominalModel, p: KalmanParams) -> tuple[np.ndarray, np.n
     )
     beta = model.drag_ratio
     _, kd_p = model.drag_k
-    n = 6 if p.gust_force_omega_rad_s > 0.0 else 5
+    n = (6 if p.gust_force_omega_rad_s > 0.0 else 5) + (p.accel_bias_std_m_s2 > 0.0)
     a = np.zeros((n, n))
     a[0, 1] = 1.0
     a[2, 3] = 1.0
     a[3, :5] = [k / mp, c / mp, -k / mp, -c / mp, beta / mp]
-    if n == 6:
+    if p.gust_force_omega_rad_s > 0.0:
         w = p.gust_force_omega_rad_s
         a[4, 5] = 1.0
         a[5, 4], a[5, 5] = -w * w, -2.0 * w
@@ -171,6 +71,9 @@ def kalman_model(model: NominalModel, p: KalmanParams) -> tuple[np.ndarray, np.n
     b[3] = [0.0, -k * lb / mp - g, -kd_p / mp]
     h_net = np.zeros(n)
     h_net[:5] = [k, c, -k, -c, -1.0]
+    if p.accel_bias_std_m_s2 > 0.0:
+        a[1, n - 1] = -1.0
+        h_net[n - 1] = -model.uav_mass_kg
     return a, b, h_net
 
 
@@ -211,8 +114,10 @@ class PayloadKalman:
         self.Qcs = []
         for psd in gust_psds:
             q = [0.0, params.uav_accel_psd, 0.0, params.payload_accel_psd, psd]
-            if n == 6:
+            if params.gust_force_omega_rad_s > 0.0:
                 q = [*q[:4], 0.0, psd]
+            if params.accel_bias_std_m_s2 > 0.0:
+                q.append(params.accel_bias_psd)
             self.Qcs.append(np.diag(q))
         self.bank = KalmanBank(len(self.Qcs), n)
         """Filter 0 is the fast (gust) one, filter 1 (if any) the calm one."""
@@ -227,6 +132,8 @@ class PayloadKalman:
         self._no_input = np.zeros((n, self.B.shape[1]))
         self._t = -math.inf
         self._u = known_inputs(0.0, 0.0)
+        self._u_t = -math.inf
+        """The time of the IMU sample ``_u`` holds."""
         self._seen = (-math.inf, -math.inf, -math.inf)
         self._started = False
         self._offset = initial_zp_offset_m
@@ -275,28 +182,34 @@ class PayloadKalman:
     def _start(self, tel: Telemetry) -> None:
         m, p = self.model, self.p
         z = tel.pos_m[2]
-        x0 = [z, tel.vel_m_s[2], z - m.rest_length_m - m.sag_m + self._offset, 0.0, 0.0, 0.0]
-        p0 = [
-            p.pos_std_m**2,
-            p.vel_std_m_s**2,
-            p.init_payload_std_m**2,
-            0.5**2,
-            GUST_FORCE_INIT_STD_N**2,
-            1.0,
-        ]
-        self.bank.x[:] = x0[: self.n]
-        self.bank.P[:] = np.diag(p0[: self.n])
+        x0 = [z, tel.vel_m_s[2], z - m.rest_length_m - m.sag_m + self._offset, 0.0, 0.0]
+        p0 = [p.pos_std_m**2, p.vel_std_m_s**2, p.init_payload_std_m**2, 0.5**2, GUST_FORCE_INIT_STD_N**2]
+        if p.gust_force_omega_rad_s > 0.0:
+            x0.append(0.0)
+            p0.append(1.0)
+        if p.accel_bias_std_m_s2 > 0.0:
+            x0.append(0.0)
+            p0.append(p.accel_bias_std_m_s2**2)
+        self.bank.x[:] = x0
+        self.bank.P[:] = np.diag(p0)
         self._t = min(tel.pos_t_s, tel.vel_t_s)
         self._seen = (-math.inf, -math.inf, -math.inf)
+        self._u_t = -math.inf
         self.gust_gate, self.f_slow = self._gust_detector(p)
         self._blend_t = -math.inf
         self._started = True
 
-    def _predict_to(self, t: float) -> None:
+    def _predict_to(self, t: float, u_next: np.ndarray | None = None, t_next: float = math.nan) -> None:
+        """Predict to t with the last IMU sample held, or (``u_next``, the IMU sample of time ``t_next`` >= t) with
+        the two samples' straight line, whose mean over the step is its value at the step's midpoint."""
         dt = t - self._t
         if dt > MIN_DT_S:
             phi, gam, qd = self._mats(dt)
-            self.bank.predict(phi, gam, self._u, qd)
+            u = self._u
+            if u_next is not None and t_next - self._u_t > MIN_DT_S:
+                frac = (0.5 * (self._t + t) - self._u_t) / (t_next - self._u_t)
+                u = self._u + (u_next - self._u) * min(1.0, max(0.0, frac))
+            self.bank.predict(phi, gam, u, qd)
             self._t = t
 
     def _rows(self, kinds: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -317,7 +230,7 @@ class PayloadKalman:
     def _blend(self, t_s: float) -> float:
         """The gust filter's weight in the state estimate: 1 in a gust, 0 in calm air, from the gust activity the
         gust filter's force shows; while it is high the calm filter is restarted from the gust filter, so it takes
-        over from a good state when the air calms (``_estimate_now`` blends)."""
+        over from a good state when the air calms (``estimate_now`` blends)."""
         bank = self.bank
         if bank.size == 1:
             return 1.0
@@ -371,6 +284,10 @@ class PayloadKalman:
         kept = [r for r in rows if abs(r[0] - t_ref) <= gap]  # a sample far from its frame's: garbage
         self.rejected_samples += len(rows) - len(kept)
         kept.sort(key=_sample_time)
+        new_imu = math.isfinite(at) and at > self._u_t + MIN_DT_S
+        u_new = known_inputs(a_z, vz) if new_imu else self._u
+        # the IMU sample's line from the previous one drives the steps up to it (``accel_first_order_hold``)
+        u_line = u_new if (p.accel_first_order_hold and new_imu and math.isfinite(self._u_t)) else None
         i, n = 0, len(kept)
         while i < n:  # samples of one instant (within MIN_DT_S) are one update
             t = kept[i][0]
@@ -381,18 +298,19 @@ class PayloadKalman:
             if t < self._t - MIN_DT_S:
                 self.late_samples += len(group)
                 continue
-            self._predict_to(t)
+            self._predict_to(t, u_line if t <= at + MIN_DT_S else None, at)
             h, r_mat = self._rows(tuple(r[1] for r in group))
             self._update(np.array([r[2] for r in group]), r_mat, h)
             if self.nis > p.innovation_gate:
                 self.outliers += 1
-        if math.isfinite(tel.accel_t_s):
+        if math.isfinite(at):
             self._u = known_inputs(a_z, vz)
+            self._u_t = max(self._u_t, at)
         # predict a copy forward to the frame time: the estimate is for now, not for when the samples were taken
         w = self._blend(tel.t_s)
         lag = tel.t_s - self._t
         ahead = MIN_DT_S < lag <= p.max_gap_s
         phi, gam, _ = self._mats(lag) if ahead else (self._e, self._no_input, None)
-        z, vz, zp, vzp, f_gust = _estimate_now(self.bank.x, w, phi, gam, self._u, ahead)
+        z, vz, zp, vzp, f_gust = estimate_now(self.bank.x, w, phi, gam, self._u, ahead)
         fs = m.stiffness_n_m * (z - zp - m.rest_length_m) + m.damping_n_s_m * (vz - vzp)
         return Estimate(tel.t_s, zp, vzp, z, vz, f_gust, fs, self.nis, gust_weight=self.gust_weight)

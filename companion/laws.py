@@ -166,6 +166,13 @@ class ImprovedLaw:
         self.f_washout.y = math.nan
         self.comp_washout.y = math.nan
 
+    def model_confirmed(self) -> None:
+        """The identification knows the payload's mass (the pipeline applies it if it moved): a static force is no
+        longer a mass error, and from now the washouts take off only what is static over ``confirmed_washout_s``
+        (if set). A wrong declared stiffness is not ruled out by this (docs/estimation.md, "The laws", part 3)."""
+        if self.p.confirmed_washout_s > 0.0:
+            self.f_washout.tau_s = self.comp_washout.tau_s = self.p.confirmed_washout_s
+
     def _ref_derivatives(self, t_s: float, acc_z: float) -> tuple[float, float]:
         return reference_jerk_snap(self.reference, t_s, acc_z, self.p.ref_diff_step_s)
 
@@ -191,10 +198,13 @@ class ImprovedLaw:
         jerk, snap = self._ref_derivatives(t_s, azd)
         kd_u, kd_p = m.drag_k
         # forces other than thrust, spring and weight: the estimated gust and the still-air drag
-        f_uav = f - kd_u * est.vz_m_s * abs(est.vz_m_s)
+        drag_ref = self.p.reference_drag_feed_forward
+        f_uav = f if drag_ref else f - kd_u * est.vz_m_s * abs(est.vz_m_s)
         # flatness: the UAV height that holds the payload on z_d - l_b - delta against the forces on it; the
         # reference's own part (its acceleration and the payload's drag) and the estimated gust's part
         dz_ref, dvz_ref, daz_ref = flat_uav_offset(m, vzd, azd, jerk, snap)
+        # the thrust that carries both bodies' still-air drag along the reference (the autopilot has no drag model)
+        drag_acc = (kd_u + kd_p) * vzd * abs(vzd) / m.total_mass_kg if drag_ref else 0.0
         dz = -beta * f / k
         dvz = -beta * df / k
         daz = -beta * ddf / k
@@ -213,7 +223,7 @@ class ImprovedLaw:
         daz += comp - self.comp_washout(comp, dt)
         # noise gate: the estimate-driven part acts in proportion to the gust activity the estimate shows
         gate = self.gate(f, dt)
-        dz, dvz, daz = dz_ref + gate * dz, dvz_ref + gate * dvz, daz_ref + gate * daz
+        dz, dvz, daz = dz_ref + gate * dz, dvz_ref + gate * dvz, daz_ref + drag_acc + gate * daz
         # the companion's own stiff height loop on the UAV's deviation from the target it commands, at the
         # frame rate, through the acceleration (the autopilot's loop with Table 2 gains is slow)
         w = self.p.track_omega_rad_s

@@ -90,6 +90,14 @@ class KalmanParams:
     gust_force_omega_rad_s: float = 0.0
     """> 0: the gust force is a second-order (critically damped) process of this bandwidth instead, so the
     filter expects little gust power at the payload's spring frequency; gust_force_psd then drives its rate."""
+    accel_bias_std_m_s2: float = 0.0
+    """> 0: the IMU's vertical bias is the filter's last state, with this prior 1-sigma (m/s^2); unestimated, a
+    0.02 m/s^2 bias left the UAV's estimated velocity ~8 mm/s off (docs/estimation.md). 0: no bias state."""
+    accel_bias_psd: float = 1e-6
+    """Random-walk intensity of that bias, (m/s^2)^2 / s (a MEMS bias drifts slowly)."""
+    accel_first_order_hold: bool = False
+    """Drive each prediction step with the line between consecutive IMU samples (both known when the later is
+    used) instead of holding the earlier one, which lags the acceleration by half a sample (10 ms at 50 Hz)."""
     calm_gust_force_psd: float = 0.0
     """> 0: a second, calm filter with this gust-force intensity runs beside the first and gives the estimate
     in calm air (``PayloadKalman``); 0: one filter."""
@@ -131,8 +139,15 @@ class LawParams:
     to the payload; in calm air it stays out (0: always on). A ratio to the vehicle's own noise, not a gust level."""
     track_release_s: float = 2.0
     """Release time constant of the height error's envelope (s)."""
+    reference_drag_feed_forward: bool = True
+    """Feed both bodies' still-air drag at the reference's climb rate forward in the acceleration target, from the
+    reference (noise-free, outside the noise gate), not from the estimated velocity: the autopilot has no drag
+    model and lagged a 1.5 m/s climb by a few mm."""
     washout_s: float = 5.0
     """Time constant of the washout that keeps the static part of the force estimates out of the law."""
+    confirmed_washout_s: float = 0.0
+    """> 0: that washout's time constant once the identification knows the payload's mass
+    (``ImprovedLaw.model_confirmed``): the static force is then the gust's slow part, not a mass error. 0: none."""
     force_filter_omega_rad_s: float = 15.0
     gate_force_n: float = 0.0
     """Noise gate of the improved law's estimate-driven terms: gust-force envelope (N) at which they act at half

@@ -127,6 +127,9 @@ class CompanionPipeline:
         # k = m_p w^2: the stiffness moves only once the mass it is made of is known
         k_moved = idn.mass_rel_std <= p.apply_max_rel_std and moved(
             idn.stiffness_n_m, cur.stiffness_n_m, idn.stiffness_rel_std, p.apply_max_stiffness_rel_std)
+        confirm = getattr(self.law, "model_confirmed", None)
+        if idn.mass_rel_std <= p.apply_max_rel_std and confirm is not None:
+            confirm()  # the mass is known (and applied below if it moved): a static force is no longer its error
         if m_moved or k_moved:
             m = idn.mass_kg if m_moved or idn.mass_rel_std <= p.apply_rel_change else cur.payload_mass_kg
             k = idn.stiffness_n_m if k_moved or idn.stiffness_rel_std <= p.apply_rel_change else cur.stiffness_n_m

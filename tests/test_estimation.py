@@ -284,3 +284,77 @@ def test_after_an_updraft_that_outweighs_the_vehicle_the_payload_calms_as_fast_a
         return float(np.sqrt(np.mean(a[(t >= 66.0) & (t < 74.0)] ** 2)))
 
     assert rms_after(imp) < 0.8 * rms_after(off)
+
+
+def test_realistic_filter_estimates_the_accelerometer_bias() -> None:
+    """A vehicle hovering still, its payload at rest, seen through a biased, noisy 50 Hz IMU (the realistic
+    profile's 0.02 m/s^2, 0.03 m/s^2 noise) and noisy position and velocity: the filter learns the bias, so the
+    UAV's estimated velocity and the gust force are unbiased (without the bias state, ~8 mm/s and ~m b = 0.044 N)."""
+    from flightcore.records import Telemetry
+
+    cfg = load_config("paper_case1", sensors="realistic")
+    assert cfg.kalman.accel_bias_std_m_s2 > 0.0
+    kf = PayloadKalman(cfg.model, cfg.kalman)
+    m, g = cfg.model, cfg.model.g_m_s2
+    bias, rate_hz, latency_s = 0.02, 50.0, 0.01
+    rng = np.random.default_rng(7)
+    vz, force = [], []
+    for k in range(int(60.0 * rate_hz)):
+        ts = k / rate_hz
+        noise = rng.standard_normal(3)
+        tel = Telemetry(t_s=ts + latency_s, pos_m=(0.0, 0.0, 10.0 + 0.02 * noise[0]), pos_t_s=ts,
+                        vel_m_s=(0.0, 0.0, 0.03 * noise[1]), vel_t_s=ts, att_t_s=ts,
+                        accel_m_s2=(bias, bias, g + bias + 0.03 * noise[2]), accel_t_s=ts,
+                        thrust_n=m.total_mass_kg * g, thrust_t_s=ts)
+        est = kf.update(tel)
+        if ts > 30.0:
+            vz.append(est.vz_m_s)
+            force.append(est.gust_force_n)
+    assert kf.bank.x[0, -1] == pytest.approx(bias, abs=0.005)
+    assert abs(np.mean(vz)) < 0.002
+    assert abs(np.mean(force)) < 0.015
+
+
+class _Climb:
+    """A reference climbing at a constant rate (no acceleration, jerk or snap)."""
+
+    vz_m_s = 1.5
+
+    def sample(self, t_s: float) -> RefSample:
+        return RefSample((0.0, 0.0, 5.0 + self.vz_m_s * t_s), (0.0, 0.0, self.vz_m_s), (0.0, 0.0, 0.0), 0.0, 0.0, 0)
+
+
+def test_improved_law_feeds_the_climbs_drag_forward_outside_the_noise_gate() -> None:
+    """In calm air (no gust force: the realistic noise gate shut) the acceleration target still carries both
+    bodies' still-air drag at the reference's climb rate, (k_u + k_p) v|v| / m~: the autopilot has no drag model."""
+    from companion.estimators import Estimate
+    from companion.laws import ImprovedLaw, flat_uav_offset
+
+    cfg = load_config("paper_case1", sensors="realistic")
+    m, ref_fn = cfg.model, _Climb()
+    law = ImprovedLaw(m, cfg.law, ref_fn, cfg.kalman.pos_std_m)
+    ref = ref_fn.sample(1.0)
+    vz = ref_fn.vz_m_s
+    dz_ref = flat_uav_offset(m, vz, 0.0, 0.0, 0.0)[0]
+    z = ref.pos[2] + dz_ref
+    est = Estimate(1.0, zp_m=z - m.rest_length_m - m.sag_m, vzp_m_s=vz, z_m=z, vz_m_s=vz,
+                   spring_force_n=m.payload_mass_kg * m.g_m_s2)
+    tgt = law.target(1.0, ref, est)
+    kd_u, kd_p = m.drag_k
+    expected = (kd_u + kd_p) * vz * vz / m.total_mass_kg
+    assert expected > 0.1  # m/s^2: what the autopilot would otherwise lag on
+    assert tgt.acc_m_s2[2] == pytest.approx(expected, rel=1e-6)
+    assert tgt.pos_m[2] == pytest.approx(z, abs=1e-9)
+
+
+def test_washout_lengthens_once_the_mass_is_confirmed() -> None:
+    """With realistic sensors the force estimate's washout is 5 s until the identification knows the mass, then
+    ``confirmed_washout_s``; with ideal sensors it stays."""
+    from companion.laws import ImprovedLaw
+
+    for sensors, after in (("realistic", 30.0), ("ideal", 5.0)):
+        cfg = load_config("paper_case1", sensors=sensors)
+        law = ImprovedLaw(cfg.model, cfg.law, _Climb(), cfg.kalman.pos_std_m)
+        assert law.f_washout.tau_s == law.comp_washout.tau_s == cfg.law.washout_s == 5.0
+        law.model_confirmed()
+        assert law.f_washout.tau_s == law.comp_washout.tau_s == after
