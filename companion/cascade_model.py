@@ -150,15 +150,21 @@ def payload_accel_row(m: NominalModel) -> np.ndarray:
     return row / m.payload_mass_kg
 
 
-def lqr_gain(g: CascadeGains, m: NominalModel, weights: dict[int, float], payload_acc_weight: float,
-             jerk_weight: float, gust_tau_s: float) -> np.ndarray:
-    """K of u = -K x minimising the integral of sum w_i x_i^2 + w_a a_p^2 + w_u u^2 (continuous Riccati)."""
-    a, b = linear_model(g, m, gust_tau_s)
+def state_cost(m: NominalModel, weights: dict[int, float], payload_acc_weight: float) -> np.ndarray:
+    """Q of the cost x' Q x: ``weights`` on the diagonal plus ``payload_acc_weight`` on the payload's
+    acceleration (``payload_accel_row``)."""
     q = np.zeros((N_STATES, N_STATES))
     for i, w in weights.items():
         q[i, i] += w
     row = payload_accel_row(m)
-    q += payload_acc_weight * np.outer(row, row)
+    return q + payload_acc_weight * np.outer(row, row)
+
+
+def lqr_gain(g: CascadeGains, m: NominalModel, weights: dict[int, float], payload_acc_weight: float,
+             jerk_weight: float, gust_tau_s: float) -> np.ndarray:
+    """K of u = -K x minimising the integral of sum w_i x_i^2 + w_a a_p^2 + w_u u^2 (continuous Riccati)."""
+    a, b = linear_model(g, m, gust_tau_s)
+    q = state_cost(m, weights, payload_acc_weight)
     x = scipy.linalg.solve_continuous_are(a, b[:, None], q, np.array([[jerk_weight]]))
     k = (b[None, :] @ x).ravel() / jerk_weight
     closed = np.linalg.eigvals(a - np.outer(b, k))

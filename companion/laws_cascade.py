@@ -18,7 +18,10 @@ P terms: on case1_arducopter the payload swung 35 times more than with ``off``.
    cascade's integrator, the companion's own target offset and the estimated gust force; K from the linear model
    of the cascade and the payload (``cascade_model.lqr_gain``), recomputed when the identified payload changes.
    The companion integrates u into the offset's acceleration, velocity and position, with the jerk within
-   ``jerk_fraction`` x PSC_JERK_Z and the total acceleration within ``accel_fraction`` x WPNAV_ACCEL_Z.
+   ``jerk_fraction`` x PSC_JERK_Z and the total acceleration within ``accel_fraction`` x WPNAV_ACCEL_Z. The jerk
+   is the LQR's clipped to them; with ``CascadeLawParams.planned()`` it is planned within them over a receding
+   horizon on the same model and cost instead (``companion.cascade_mpc``), so that weights strong enough to matter
+   do not wind up against the limits (not the default: ``CascadeLawParams.mpc``).
 3. The cascade's integrator is read from what the autopilot streams: the thrust above the hover thrust minus
    Pa times the acceleration error its targets caused (``observe_telemetry``).
 4. Washouts keep the static part of the integrator and of the gust force out of the feedback (a wrong mass shows
@@ -38,8 +41,11 @@ from companion.cascade_model import (
     IZP,
     CascadeGains,
     CascadeInverse,
+    linear_model,
     lqr_gain,
+    state_cost,
 )
+from companion.cascade_mpc import CascadeMpc, MpcParams
 from companion.estimators import Estimate, vertical_inputs
 from companion.laws import ReferenceFn, _with_vertical, flat_uav_offset, reference_jerk_snap
 from companion.model import AutopilotModel, LawParams, NominalModel
@@ -60,7 +66,7 @@ class CascadeLawParams:
     target_acc_m_s2: float = 0.58
     """The target offset's acceleration (the autopilot's WPNAV_ACCEL_Z budget)."""
     jerk_m_s3: float = 0.5
-    """The target's jerk (the input)."""
+    """The target's jerk (the input). The defaults are ``clipped()``'s; ``planned()`` has the planner's."""
     gust_tau_s: float = 0.7
     """Correlation time the design assumes for the gust force (its feed-forward gain follows)."""
     jerk_fraction: float = 0.9
@@ -81,12 +87,34 @@ class CascadeLawParams:
     fade_omega_rad_s: float = 2.0
     """Without a valid estimate, or beyond ``LawParams.max_dz_m``, the offset returns to zero along a
     critically damped third-order path of this bandwidth."""
+    mpc: MpcParams | None = None
+    """None: the LQR's jerk, clipped to the limits (the default). ``MpcParams``: the deviation feedback plans its
+    jerk within them over a receding horizon (``companion.cascade_mpc``; ``planned()``). Not the default: on the
+    held-out seeds 400-419 it raised the per-seed median IAE_dyn reduction (case 1 53.8 %, case 2 36.6 %) but
+    made the payload's acceleration exceed ``off``'s on seed 403 of case 1 (1.11 x) and on 6 seeds of case 2
+    (up to 1.07 x)."""
+
+    @classmethod
+    def planned(cls) -> CascadeLawParams:
+        """The planner with the weights tuned for it (case 1 and 2, seeds 0-4)."""
+        return cls(payload_dev_m=0.012, payload_rate_m_s=0.05, payload_acc_m_s2=0.25, target_acc_m_s2=0.8,
+                   jerk_m_s3=1.0, mpc=MpcParams())
+
+    @classmethod
+    def clipped(cls) -> CascadeLawParams:
+        """The clipped LQR with the weights tuned for it (seeds 0-9): the default."""
+        return cls(payload_dev_m=0.014, payload_rate_m_s=0.0, payload_acc_m_s2=0.18, target_acc_m_s2=0.58,
+                   jerk_m_s3=0.5, mpc=None)
 
 
 def _weights(c: CascadeLawParams) -> tuple[dict[int, float], float, float]:
     inv2 = lambda s: 1.0 / (s * s) if s > 0.0 else 0.0  # noqa: E731
     w = {IZP: inv2(c.payload_dev_m), IVZP: inv2(c.payload_rate_m_s), IQA: inv2(c.target_acc_m_s2)}
     return w, inv2(c.payload_acc_m_s2), inv2(c.jerk_m_s3)
+
+
+PLAN_SLACK_S = 1e-6
+"""Slack (s) when the frame clock reaches the time to plan again (frames every 10 ms)."""
 
 
 class CascadeLaw:
@@ -127,6 +155,13 @@ class CascadeLaw:
         self.m = model
         w, w_acc, w_u = _weights(self.c)
         self.k = lqr_gain(self.gains, model, w, w_acc, w_u, self.c.gust_tau_s)
+        self.mpc: CascadeMpc | None = None
+        if self.c.mpc is not None:
+            a, b = linear_model(self.gains, model, self.c.gust_tau_s)
+            self.mpc = CascadeMpc(a, b, state_cost(model, w, w_acc), w_u, self.c.mpc)
+        self.plan_t_s = -math.inf
+        """When the current plan was made (s); -inf: none."""
+        self.plan = np.zeros(0)
 
     def observe_telemetry(self, tel: Telemetry) -> None:
         """The frame's vertical thrust (N) and world vertical acceleration (m/s/s): the integrator's reading."""
@@ -167,8 +202,21 @@ class CascadeLaw:
         slow += (x - slow) * (1.0 - math.exp(-dt * calm / self.c.washout_s))
         return x - slow, slow
 
-    def _feedback(self, ref: RefSample, est: Estimate, path: tuple[float, float], i_nom: float, dt: float) -> float:
-        """The LQR's jerk for the deviations from the nominal path, or nan if the integrator is not known yet."""
+    def _planned(self, t_s: float, x: np.ndarray, base_acc: float, base_jerk: float) -> float:
+        """The planned jerk for now: a new plan every step of the horizon, its current step in between."""
+        mpc = self.mpc
+        assert mpc is not None
+        if not t_s - self.plan_t_s < mpc.p.replan_s - PLAN_SLACK_S:
+            j_max = self.c.jerk_fraction * self.gains.jerk_max_m_s3
+            a_max = self.c.accel_fraction * self.gains.accel_max_m_s2
+            self.plan = mpc.solve(x, -j_max - base_jerk, j_max - base_jerk, -a_max - base_acc, a_max - base_acc)
+            self.plan_t_s = t_s
+        return float(self.plan[0])
+
+    def _feedback(self, t_s: float, ref: RefSample, est: Estimate, path: tuple[float, float], i_nom: float,
+                  dt: float, base: tuple[float, float]) -> float:
+        """The deviation feedback's jerk (planned, or the LQR's) for the deviations from the nominal path, or nan
+        if the integrator is not known yet."""
         i_now = self._integrator(est, dt)
         if not math.isfinite(i_now):
             return math.nan
@@ -179,6 +227,8 @@ class CascadeLaw:
         zd, vd = ref.pos[2], ref.vel[2]
         x = np.array((est.z_m - (zd + path[0]), est.vz_m_s - (vd + path[1]),
                       est.zp_m - (zd - m.rest_length_m - m.sag_m), est.vzp_m_s - vd, i_dev, *self.q, f_dev))
+        if self.mpc is not None:
+            return self._planned(t_s, x, *base)
         return -float(self.k @ x)
 
     def _advance(self, dt: float, base_acc: float, base_jerk: float) -> None:
@@ -219,7 +269,10 @@ class CascadeLaw:
         u = math.nan
         weight = self._engagement(est, dt)
         if est is not None and est.valid and abs(q) <= self.p.max_dz_m and weight > 0.0:
-            u = self._feedback(ref, est, (uz, uv), i_nom, dt)
+            u = self._feedback(t_s, ref, est, (uz, uv), i_nom, dt, (self.nominal_acc, base_jerk))
+        if not math.isfinite(u) and self.mpc is not None:
+            self.mpc.reset()
+            self.plan_t_s = -math.inf
         w = c.fade_omega_rad_s
         fade = -(w * w * w * q + 3.0 * w * w * qv + 3.0 * w * qa)
         # no estimate, no integrator reading yet, too far, or a saturated cascade: back to the nominal

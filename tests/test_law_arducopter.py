@@ -22,14 +22,16 @@ from conftest import ROOT, SHORT_MISSION, free_udp_port
 from companion.cascade_model import IF, IQ, IQA, IQV, IZ, CascadeGains, CascadeInverse, linear_model
 from companion.flight_state import EXIT_OK
 from companion.laws import ImprovedLaw
-from companion.laws_cascade import CascadeLaw
+from companion.laws_cascade import CascadeLaw, CascadeLawParams
 from companion.model import AutopilotModel, NominalModel, load_config
 from companion.pipeline import CompanionPipeline, make_law
 from flightcore.config import ScenarioError
 from flightcore.missionfile import load_mission
 from mission.fly import child_env, stop_process
+from mission.metrics import metrics_from_log
 from mission.simulate import RunSpec, run_one
 from sitl.params import load_scenario
+from sitl.sim import run
 
 SHORT_S = 50.0
 """Case 1's flight cut after the gust (30-45 s) has passed: take-off, hold, gust, 5 s of its aftermath."""
@@ -37,6 +39,8 @@ IAE_RATIO_MAX = 0.7
 """The law's IAE_dyn over off's on this flight (seed 0, a tuning seed, the weakest of seeds 0-9): 0.585 measured;
 ImprovedLaw (the sliding-mode autopilot's form: ``--vehicle paper_case1``, kind "smc") gives 14.8 here."""
 
+PLANNED_IAE_RATIO_MAX = 0.56
+"""The same with the planner (``CascadeLawParams.planned()``)."""
 
 FLIGHT_TIMEOUT_S = 120.0
 """Wall-clock bound on the short MAVLink flight (take off to 3 m, hold 2 s, land; lockstep, a loaded machine)."""
@@ -107,7 +111,30 @@ def test_inverse_holds_the_uav_against_a_known_force() -> None:
 @pytest.fixture(scope="module")
 def flights() -> dict[str, dict]:
     spec = dict(scenario="case1_arducopter", seed=0, keep_log=True, scenario_overrides={"duration_s": SHORT_S})
-    return {law: run_one(RunSpec(law=law, **spec)) for law in ("off", "improved")}
+    out = {law: run_one(RunSpec(law=law, **spec)) for law in ("off", "improved")}
+    out["planned"] = _planned_flight()
+    return out
+
+
+def _planned_flight() -> dict:
+    """The same flight with the law's planner (``CascadeLawParams.planned()``, companion/cascade_mpc.py)."""
+    sc = load_scenario("case1_arducopter", overrides={"duration_s": SHORT_S})
+    ref = load_mission(sc.mission).to_trajectory()
+    cfg = load_config("paper_case1_arducopter")
+    pipe = CompanionPipeline(cfg, ref, "improved")
+    pipe.law = CascadeLaw(cfg.model, cfg.law, cfg.autopilot, ref, CascadeLawParams.planned())
+    pipe._observe = pipe.law.observe_telemetry
+    log = run(sc, ref, seed=0, companion=pipe)
+    m = metrics_from_log(log)
+    return {"iae_dyn_m_s": m.iae_dyn_m_s, "payload_acc_rms_m_s2": m.payload_acc_rms_m_s2, "log": log}
+
+
+def test_the_planner_beats_the_clipped_lqr(flights: dict[str, dict]) -> None:
+    """Planning the jerk within the limits lets stronger weights act (the clipped LQR's 0.585 of off here)."""
+    off, planned = flights["off"], flights["planned"]
+    assert planned["iae_dyn_m_s"] < PLANNED_IAE_RATIO_MAX * off["iae_dyn_m_s"]
+    assert planned["iae_dyn_m_s"] < flights["improved"]["iae_dyn_m_s"]
+    assert planned["payload_acc_rms_m_s2"] < off["payload_acc_rms_m_s2"]
 
 
 def test_cascade_law_beats_off(flights: dict[str, dict]) -> None:
@@ -117,10 +144,11 @@ def test_cascade_law_beats_off(flights: dict[str, dict]) -> None:
     assert imp["payload_acc_rms_m_s2"] < off["payload_acc_rms_m_s2"]
 
 
-def test_targets_stay_within_the_published_shaping_limits(flights: dict[str, dict]) -> None:
+@pytest.mark.parametrize("form", ["improved", "planned"])
+def test_targets_stay_within_the_published_shaping_limits(flights: dict[str, dict], form: str) -> None:
     """What the law sends is what the autopilot passes unchanged: |acceleration| <= WPNAV_ACCEL_Z and its
     change between frames at most PSC_JERK_Z per second (the held target's acceleration, logged)."""
-    log = flights["improved"]["log"]
+    log = flights[form]["log"]
     acc = log["target"][:, 8]
     ap = load_config("paper_case1_arducopter").autopilot
     assert np.max(np.abs(acc)) <= ap.WPNAV_ACCEL_Z / 100.0
