@@ -20,6 +20,15 @@ lo <= C U <= hi with C = [I; S_a] (S_a: the target's acceleration at each step).
 alternating-direction method of multipliers (the iteration of OSQP, in plain numpy: one n x n matrix, factorised
 when the model changes; a fixed number of iterations from the last plan shifted by one step), so the cost per
 solve is bounded and known (``bench/bench_cascade_mpc.py``).
+
+What it is worth (scratch runs on the linear model, case 1's seed 0 gust, the exact state and gust force; IAE of
+the payload over the gust window against the model's own ``off``): the clipped LQR with the shipped weights
+41.5 %; the planner with the same weights 39 % (no limit binds much with them); with stronger weights 54-55 %
+where the clipped LQR goes to 3 x ``off``; the planner told the gust force's next 1.5 s exactly 89 % (shipped
+weights) to 96 %. Predictions from the force's own past did not close that gap: holding it 52 %, an exponential
+of 2 s 54 %, a damped trend 14 %, an AR(3) model fitted to the same record 50-55 % (its coefficients at 50 ms,
+0.99, -0.08, 0.05, are nearly a random walk's: the Dryden gust's drag is not predictable from its history beyond
+persistence). The rest of the gap to the hindsight bound is the gust's future, not the planning.
 """
 
 from __future__ import annotations

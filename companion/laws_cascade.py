@@ -91,8 +91,9 @@ class CascadeLawParams:
     """None: the LQR's jerk, clipped to the limits (the default). ``MpcParams``: the deviation feedback plans its
     jerk within them over a receding horizon (``companion.cascade_mpc``; ``planned()``). Not the default: on the
     held-out seeds 400-419 it raised the per-seed median IAE_dyn reduction (case 1 53.8 %, case 2 36.6 %) but
-    made the payload's acceleration exceed ``off``'s on seed 403 of case 1 (1.11 x) and on 6 seeds of case 2
-    (up to 1.07 x)."""
+    made the payload's acceleration exceed ``off``'s on seed 403 of case 1 (1.11 x) and on 7 seeds of case 2
+    (up to 1.07 x; the clipped LQR on the same seeds: 48.3 % and 30.2 %, above ``off`` on case 2's seed 404,
+    1.06 x, and 409, 1.01 x)."""
 
     @classmethod
     def planned(cls) -> CascadeLawParams:
