@@ -17,6 +17,12 @@ the payload rings (after a gust, or the optional excitation at the take-off hold
 A gust breaks the equation (N is f_s minus the gust force): a sample whose residual exceeds ``gate_sigma`` times
 the running residual level is not used, so gusts do not bias the fit.
 
+The hover look: the first ``hover_window_s`` of frames, before the law acts, give the mass at once when the pull
+holds still in them (the vehicle hangs quasi-statically: N / (a_z + g) is the payload's mass). A take-off flown on
+a declared mass far from the real one rang the payload (0.5x case 1's: ten times off's acceleration, the model's
+mismatch read by the Kalman filter as a moving gust force that the law acted on), and the fit above is sure of
+the mass only seconds later; the companion starts on the hover look's mass instead (``companion.pipeline``).
+
 Pure: state is the filters and the information matrix; time is each frame's.
 """
 
@@ -87,6 +93,11 @@ X2L = 28
 WARM_WINDOWS = 3.0
 """The noise floors start this many quiet windows after the filters' settling (their averages start at 0)."""
 N_STATE = 29
+MIN_HOVER_FRAMES = 5
+"""Fewer frames than this in the hover look say nothing."""
+HOVER_SPREAD_SIGMAS = 2.0
+"""The hover look's uncertainty from the pull's spread: a payload ringing in the window biases the mean by up to
+about its amplitude's pull, twice the spread's RMS over part of a period."""
 SNR_MARGIN = 2.0
 """A sample counts for the spring by 1 - SNR_MARGIN x the noise's share of the regressor's power over the last
 quiet window (that power fluctuates: pure noise often reaches 1.5 x its mean over a window)."""
@@ -180,21 +191,64 @@ class PayloadIdentifier:
     def __init__(self, model: NominalModel, p: IdentifyParams) -> None:
         self.model = model
         self.p = p
-        w2 = model.stiffness_n_m / model.payload_mass_kg
-        c_m = model.damping_n_s_m / model.payload_mass_kg
-        # prior information: the declared w^2 = k / m_p with the declared relative uncertainties of both
-        i00 = 1.0 / (w2 * math.hypot(p.stiffness_rel_std, p.mass_rel_std)) ** 2
-        self._prior = (i00, i00 * w2)
-        self._k = (p.gate_window_s, p.gate_rel_residual, p.min_residual_n_s2, p.settle_s, p.gate_hold_s,
-                   p.mass_window_s, p.forget_s, model.payload_mass_kg, c_m, w2 * p.min_ratio / p.max_ratio,
-                   w2 * p.max_ratio / p.min_ratio, p.noise_floor_rise_s, p.noise_floor_factor, p.quiet_window_s,
-                   model.uav_mass_kg)
-        st = np.zeros(N_STATE)
-        st[INFO], st[ETA], st[THETA] = i00, i00 * w2, w2
-        self._st = st
+        self._st = np.zeros(N_STATE)
+        self._configure(model.payload_mass_kg, p.mass_rel_std)
         self._t = -math.inf
         self._g, self._m_uav, self._kd_u = model.g_m_s2, model.uav_mass_kg, model.drag_k[0]
         self._mats: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._hover_t0 = math.nan
+        self._hover_sums = [0, 0.0, 0.0, 0.0]
+        """Frames, sum of N, of N^2 and of a_z + g over the hover look (``hover_window_s``)."""
+        self.hover: tuple[float, float] | None = None
+        """The hover look's payload mass (kg) and relative 1-sigma (None: none, or not yet)."""
+        self.hover_pending = p.hover_window_s > 0.0
+        """The hover look is still open (its window has not ended)."""
+
+    def _configure(self, mass_kg: float, mass_rel_std: float) -> None:
+        """The fit's prior and constants for a payload of ``mass_kg`` known to ``mass_rel_std`` (the declared
+        one, or the hover look's): the prior's w^2 = k / m_p from the declared stiffness. Only before the fit
+        has data (the prior's information is reset)."""
+        model, p = self.model, self.p
+        w2 = model.stiffness_n_m / mass_kg
+        c_m = model.damping_n_s_m / mass_kg
+        # prior information: w^2 with the relative uncertainties of the declared stiffness and of the mass
+        i00 = 1.0 / (w2 * math.hypot(p.stiffness_rel_std, mass_rel_std)) ** 2
+        self._prior = (i00, i00 * w2)
+        self._k = (p.gate_window_s, p.gate_rel_residual, p.min_residual_n_s2, p.settle_s, p.gate_hold_s,
+                   p.mass_window_s, p.forget_s, mass_kg, c_m, w2 * p.min_ratio / p.max_ratio,
+                   w2 * p.max_ratio / p.min_ratio, p.noise_floor_rise_s, p.noise_floor_factor, p.quiet_window_s,
+                   model.uav_mass_kg)
+        st = self._st
+        st[INFO], st[ETA], st[THETA] = i00, i00 * w2, w2
+
+    def _hover_look(self, t: float, n_force: float, a_g: float) -> None:
+        """Sum the frames of the first ``hover_window_s``; at its end, the payload's mass N / (a_z + g) if the pull
+        held still (its spread beyond the IMU's noise counts against it), within the identification's range of
+        the declared mass (none if the pull is not positive: on the ground)."""
+        if math.isnan(self._hover_t0):
+            self._hover_t0 = t
+        p = self.p
+        acc = self._hover_sums
+        if t - self._hover_t0 < p.hover_window_s:
+            acc[0] += 1
+            acc[1] += n_force
+            acc[2] += n_force * n_force
+            acc[3] += a_g
+            return
+        self.hover_pending = False
+        n = acc[0]
+        if n < MIN_HOVER_FRAMES or acc[1] <= 0.0 or acc[3] <= 0.0:
+            return
+        mean_n = acc[1] / n
+        noise_var = (self._m_uav * p.accel_noise_std_m_s2) ** 2
+        excess = math.sqrt(max(0.0, acc[2] / n - mean_n * mean_n - noise_var))
+        m0 = self.model.payload_mass_kg
+        mass = min(max(acc[1] / acc[3], p.min_ratio * m0), p.max_ratio * m0)
+        rel = math.hypot(p.hover_rel_std, HOVER_SPREAD_SIGMAS * excess / mean_n,
+                         math.sqrt(noise_var / n) / mean_n)
+        self.hover = (mass, rel)
+        if rel < p.mass_rel_std and self._st[MASS_S] == 0.0:
+            self._configure(mass, rel)
 
     @property
     def samples(self) -> int:
@@ -230,6 +284,8 @@ class PayloadIdentifier:
         if not (math.isfinite(n_force) and math.isfinite(a_g)):
             return
         t = tel.t_s
+        if self.hover_pending:
+            self._hover_look(t, n_force, a_g)
         dt = t - self._t
         st = self._st
         if not (0.0 < dt <= self.p.max_gap_s):
@@ -247,18 +303,26 @@ class PayloadIdentifier:
         _step(st, mats[0], mats[1], mats[2], n_force, a_g, dt, self._prior, self._k)
 
     def result(self) -> Identified | None:
-        """Mass from the used samples' mean pull over mean acceleration (quasi-static: robust, quick), stiffness
-        = mass x the fitted w^2; each within [min_ratio, max_ratio] of the declared value."""
+        """Mass from the used samples' mean pull over mean acceleration (quasi-static: robust, quick), weighted
+        with the hover look's by their uncertainties; stiffness = mass x the fitted w^2; each within
+        [min_ratio, max_ratio] of the declared value."""
         st = self._st
-        if st[MASS_S] == 0.0:
+        hov = self.hover
+        if st[MASS_S] == 0.0 and hov is None:
             return None
         p = self.p
         m0, k0 = self.model.payload_mass_kg, self.model.stiffness_n_m
-        m = st[N_MEAN] / st[A_MEAN] if st[A_MEAN] > 0.0 else m0
         w2 = float(st[THETA])
         var_w2 = 1.0 / st[INFO]
-        # the mean pull over mean acceleration settles within a few spring periods of clean data
-        sm = p.mass_rel_std * min(1.0, p.mass_settle_s / st[MASS_S])
+        if st[MASS_S] > 0.0:
+            m = st[N_MEAN] / st[A_MEAN] if st[A_MEAN] > 0.0 else m0
+            # the mean pull over mean acceleration settles within a few spring periods of clean data
+            sm = p.mass_rel_std * min(1.0, p.mass_settle_s / st[MASS_S])
+            if hov is not None:  # two estimates of one mass: their inverse-variance mean
+                wi, wh = 1.0 / sm**2, 1.0 / hov[1] ** 2
+                m, sm = (wi * m + wh * hov[0]) / (wi + wh), 1.0 / math.sqrt(wi + wh)
+        else:
+            m, sm = hov  # type: ignore[misc]
         sk = math.hypot(sm, math.sqrt(var_w2) / max(w2, 1e-9))
         lo, hi = p.min_ratio, p.max_ratio
         return Identified(min(max(m, lo * m0), hi * m0), min(max(m * w2, lo * k0), hi * k0), sm, sk,

@@ -272,15 +272,29 @@ class IdentifyParams:
     apply_sigmas: float = 3.0
     """... and the move is this many of its 1-sigmas: a significant move, so that one the identification is
     unsure of, or the wandering of a converged one, is not re-applied again and again."""
+    apply_max_gust_weight: float = 0.5
+    """... and not while the Kalman filter reads a gust (its gust weight above this): a model applied then moves
+    the gust's slow part, taken for the old model's static mismatch, into the spring (case 2 seed 0, declared
+    0.81x / 1.08x: the stiffness applied at 63 s in the gust's tail rang the payload to 1.01x off's acceleration;
+    deferred to the calm, 0.78x)."""
+    hover_window_s: float = 0.3
+    """The first frames (this long from the first one) give the payload's mass at once if the pull on the UAV
+    holds still in them (a quasi-static hover: the pull over the specific force is the payload's mass); the law's
+    correction waits for that look, and the companion starts on the mass found (``companion.pipeline``). 0: no
+    look, the take-off is flown on the declared mass until the identification is sure of another."""
+    hover_rel_std: float = 0.02
+    """The hover look's relative 1-sigma when the pull holds perfectly still (its floor: the payload's slow
+    motion with the take-off and its drag are not in the quotient); the pull's spread beyond the IMU's noise adds
+    to it."""
 
     def __post_init__(self) -> None:
         check_ranges(self, positive=(
             "mass_rel_std", "stiffness_rel_std", "svf_rad_s", "mass_window_s", "mass_settle_s", "forget_s",
             "max_gap_s", "gate_window_s", "gate_rel_residual", "quiet_window_s", "noise_floor_rise_s",
-            "noise_floor_factor",
+            "noise_floor_factor", "hover_rel_std", "apply_max_gust_weight",
             "min_residual_n_s2", "min_ratio", "max_ratio", "apply_rel_change", "apply_max_rel_std", "apply_sigmas",
             "apply_max_stiffness_rel_std",
-        ), non_negative=("settle_s", "gate_hold_s", "accel_noise_std_m_s2"))
+        ), non_negative=("settle_s", "gate_hold_s", "accel_noise_std_m_s2", "hover_window_s"))
         if not self.min_ratio < 1.0 < self.max_ratio:
             raise ValueError(f"need min_ratio < 1 < max_ratio, got {self.min_ratio}, {self.max_ratio}")
 

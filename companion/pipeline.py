@@ -99,6 +99,8 @@ class CompanionPipeline:
         self._excite_omega: float | None = None
         self._observe = getattr(self.law, "observe_telemetry", None)
         """A law that reads the frame itself (``CascadeLaw``: the thrust and the IMU)."""
+        self._hold_law = OffLaw()
+        """The target while the identification's hover look is open (``IdentifyParams.hover_window_s``)."""
 
     def set_autopilot(self, autopilot: AutopilotModel) -> None:
         """Fly with this model of the autopilot (its published parameters, read at connect): the law is made
@@ -110,12 +112,17 @@ class CompanionPipeline:
         self.law = make_law(self.law.name, replace(self.cfg, model=model), self.reference)
         self._observe = getattr(self.law, "observe_telemetry", None)
 
-    def _schedule(self, idn: Identified | None) -> None:
-        """Give the estimator and the law the identified payload once it is sure of it and it has moved."""
+    def _schedule(self, idn: Identified | None, restart: bool = False) -> None:
+        """Give the estimator and the law the identified payload once it is sure of it and it has moved, in calm
+        air (``restart``: the estimator starts again on it, as if it had been declared: the hover look's, before
+        the law has acted)."""
         self.identified = idn
         if idn is None:
             return
         p = self.cfg.identify
+        est = self.estimate
+        if not restart and est is not None and est.gust_weight > p.apply_max_gust_weight:
+            return  # in a gust, wait: the static gust force that set_model moves into the spring is the gust's
         cur = self.estimator.model  # type: ignore[attr-defined]
 
         def moved(new: float, old: float, rel_std: float, max_rel_std: float) -> bool:
@@ -131,7 +138,10 @@ class CompanionPipeline:
             m = idn.mass_kg if m_moved or idn.mass_rel_std <= p.apply_rel_change else cur.payload_mass_kg
             k = idn.stiffness_n_m if k_moved or idn.stiffness_rel_std <= p.apply_rel_change else cur.stiffness_n_m
             new = replace(cur, payload_mass_kg=m, stiffness_n_m=k)
-            self.estimator.set_model(new)  # type: ignore[attr-defined]
+            if restart:
+                self.estimator = make_estimator(self.estimator_kind, replace(self.cfg, model=new))
+            else:
+                self.estimator.set_model(new)  # type: ignore[attr-defined]
             self.law.set_model(new)
             self.model_updates += 1
 
@@ -144,16 +154,23 @@ class CompanionPipeline:
         frame having taken ``lag_s`` from arrival to send: the law's, faded towards the mission reference by the
         supervisor's weight."""
         self.frames += 1
+        hold = False
+        idf = self.identifier
+        if idf is not None:
+            looking = idf.hover_pending
+            idf.update(tel)
+            hold = idf.hover_pending
+            if looking and not hold:  # the hover look has just ended: start on what it found
+                self._schedule(idf.result(), restart=True)
+            elif self.frames % SCHEDULE_EVERY_FRAMES == 0:
+                self._schedule(idf.result())
         self.estimate = self.estimator.update(tel)
-        if self.identifier is not None:
-            self.identifier.update(tel)
-            if self.frames % SCHEDULE_EVERY_FRAMES == 0:
-                self._schedule(self.identifier.result())
         t_m = tel.t_s - self.mission_t0_s
         ref = self.reference.sample(max(0.0, t_m))
         if self._observe is not None:
             self._observe(tel)
-        target = self.law.target(t_m, ref, self.estimate)
+        # no correction before the hover look has ended: the law starts on the mass it finds
+        target = self._hold_law.target(t_m, ref, None) if hold else self.law.target(t_m, ref, self.estimate)
         if self.excite_at_s is not None and t_m >= self.excite_at_s:
             target = self._excite(target, t_m - self.excite_at_s)
         corr = (target.pos_m[2] - ref.pos[2], target.vel_m_s[2] - ref.vel[2], target.acc_m_s2[2] - ref.acc[2])

@@ -174,7 +174,8 @@ def test_a_late_frame_keeps_the_position_fade_smooth_but_sends_no_correction_fee
 
 
 def test_faded_target_is_the_reference_at_zero_and_the_law_at_one() -> None:
-    cfg = load_config("paper_case1", sensors="ideal")
+    # (no hover look: its first frames would send the reference, not the law's target)
+    cfg = load_config("paper_case1", sensors="ideal", overrides={"identify": {"hover_window_s": 0.0}})
     ref = load_mission("five_stage.waypoints").to_trajectory()
     pipe = CompanionPipeline(cfg, ref, "improved")
     tel = Telemetry(t_s=40.0, pos_m=(0.0, 0.0, 10.0), pos_t_s=40.0, vel_m_s=(0.0, 0.0, 0.3), vel_t_s=40.0,
