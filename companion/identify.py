@@ -303,9 +303,9 @@ class PayloadIdentifier:
         _step(st, mats[0], mats[1], mats[2], n_force, a_g, dt, self._prior, self._k)
 
     def result(self) -> Identified | None:
-        """Mass from the used samples' mean pull over mean acceleration (quasi-static: robust, quick), weighted
-        with the hover look's by their uncertainties; stiffness = mass x the fitted w^2; each within
-        [min_ratio, max_ratio] of the declared value."""
+        """Mass from the used samples' mean pull over mean acceleration (quasi-static: robust, quick), the hover
+        look's until those exist; stiffness = mass x the fitted w^2; each within [min_ratio, max_ratio] of the
+        declared value."""
         st = self._st
         hov = self.hover
         if st[MASS_S] == 0.0 and hov is None:
@@ -315,12 +315,11 @@ class PayloadIdentifier:
         w2 = float(st[THETA])
         var_w2 = 1.0 / st[INFO]
         if st[MASS_S] > 0.0:
+            # (the hover look's mass is not mixed in: an IMU bias biases it, 2.4 % in a realistic case 2 flight,
+            # and the stiffness made of it; the fit's own mass replaces it once it has data)
             m = st[N_MEAN] / st[A_MEAN] if st[A_MEAN] > 0.0 else m0
             # the mean pull over mean acceleration settles within a few spring periods of clean data
             sm = p.mass_rel_std * min(1.0, p.mass_settle_s / st[MASS_S])
-            if hov is not None:  # two estimates of one mass: their inverse-variance mean
-                wi, wh = 1.0 / sm**2, 1.0 / hov[1] ** 2
-                m, sm = (wi * m + wh * hov[0]) / (wi + wh), 1.0 / math.sqrt(wi + wh)
         else:
             m, sm = hov  # type: ignore[misc]
         sk = math.hypot(sm, math.sqrt(var_w2) / max(w2, 1e-9))

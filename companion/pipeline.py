@@ -121,8 +121,11 @@ class CompanionPipeline:
             return
         p = self.cfg.identify
         est = self.estimate
-        if not restart and est is not None and est.gust_weight > p.apply_max_gust_weight:
-            return  # in a gust, wait: the static gust force that set_model moves into the spring is the gust's
+        # in a gust, wait: the static gust force that set_model moves into the spring is the gust's (where the
+        # Kalman filter tells a gust from calm air: its calm filter on; otherwise its gust weight is always 1)
+        tells = self.cfg.kalman.calm_gust_force_psd > 0.0
+        if not restart and tells and est is not None and est.gust_weight > p.apply_max_gust_weight:
+            return
         cur = self.estimator.model  # type: ignore[attr-defined]
 
         def moved(new: float, old: float, rel_std: float, max_rel_std: float) -> bool:
