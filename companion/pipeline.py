@@ -162,8 +162,9 @@ class CompanionPipeline:
         if idf is not None:
             looking = idf.hover_pending
             idf.update(tel)
-            hold = idf.hover_pending
-            if looking and not hold:  # the hover look has just ended: start on what it found
+            # (the cascade form is not held: its first target after the reference would break the jerk limit)
+            hold = idf.hover_pending and isinstance(self.law, ImprovedLaw)
+            if looking and not idf.hover_pending:  # the hover look has just ended: start on what it found
                 self._schedule(idf.result(), restart=True)
             elif self.frames % SCHEDULE_EVERY_FRAMES == 0:
                 self._schedule(idf.result())
