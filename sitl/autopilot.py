@@ -111,7 +111,7 @@ def _smc_step(t_s, s, tgt, t_set_s, filt, k):  # noqa: ANN001, ANN202, PLR0914
     ``filt`` holds (x, x', x'') of the roll, pitch and yaw command filters; ``k`` the constants of
     ``Autopilot._constants``."""
     (xl, xe, xs, yl, ye, ys, zl, ze, zs, pl, pe, pe2, tl, te, ts, sl, se, ss, bp, ba, tmax, cos_tmax, m_tilde, g,
-     lean_floor, ix, iy, iz, w, zeta, dt, acc_rp, acc_y) = k  # fmt: skip
+     lean_floor, ix, iy, iz, w, zeta, dt, alpha_r, alpha_p, alpha_y) = k  # fmt: skip
     _, _, _, ph, th, ps, _, svx, svy, svz, pr, q, r, _ = s
     pos, vel, acc = propagate(tgt, t_set_s, t_s)
     ax = smc_accel(xl, xe, xs, bp, pos[0] - s[0], vel[0] - svx, acc[0])
@@ -129,9 +129,9 @@ def _smc_step(t_s, s, tgt, t_set_s, filt, k):  # noqa: ANN001, ANN202, PLR0914
     theta_d = math.asin(sat((ux * cps + uy * sps) / math.cos(phi_d)))
     theta_d = max(-tmax, min(tmax, theta_d))
     yaw_d = ps + _wrap_pi(tgt[9] + tgt[10] * max(0.0, t_s - t_set_s) - ps)
-    phc, dphc, ddphc = _filter_step(filt[0], filt[1], phi_d, w, zeta, dt, acc_rp / ix)
-    thc, dthc, ddthc = _filter_step(filt[3], filt[4], theta_d, w, zeta, dt, acc_rp / iy)
-    psc, dpsc, ddpsc = _filter_step(ps + _wrap_pi(filt[6] - ps), filt[7], yaw_d, w, zeta, dt, acc_y / iz)
+    phc, dphc, ddphc = _filter_step(filt[0], filt[1], phi_d, w, zeta, dt, alpha_r)
+    thc, dthc, ddthc = _filter_step(filt[3], filt[4], theta_d, w, zeta, dt, alpha_p)
+    psc, dpsc, ddpsc = _filter_step(ps + _wrap_pi(filt[6] - ps), filt[7], yaw_d, w, zeta, dt, alpha_y)
     u2 = ix * smc_accel(pl, pe, pe2, ba, phc - ph, dphc - pr, ddphc) - (iy - iz) * q * r
     u3 = iy * smc_accel(tl, te, ts, ba, thc - th, dthc - q, ddthc) - (iz - ix) * r * pr
     u4 = iz * smc_accel(sl, se, ss, ba, _wrap_pi(psc - ps), dpsc - r, ddpsc) - (ix - iy) * pr * q
@@ -164,8 +164,9 @@ class Autopilot:
         self.lean_floor_n = params.lean_thrust_floor_ratio * self.m_tilde * plant.body.g_m_s2
         self.ix, self.iy, self.iz = plant.body.ixx_kg_m2, plant.body.iyy_kg_m2, plant.body.izz_kg_m2
         act = plant.actuator
-        self.torque_rp_n_m = ATT_ACCEL_SHARE * act.torque_max_rp_n_m
-        self.torque_y_n_m = ATT_ACCEL_SHARE * act.torque_max_yaw_n_m
+        rp_n_m, y_n_m = ATT_ACCEL_SHARE * act.torque_max_rp_n_m, ATT_ACCEL_SHARE * act.torque_max_yaw_n_m
+        self.att_accel_max_rad_s2 = (rp_n_m / self.ix, rp_n_m / self.iy, y_n_m / self.iz)
+        """Roll, pitch and yaw command filters' acceleration limits (computed once, not per control step)."""
         self._k = self._constants()
         self._filt: tuple[float, ...] = ()
         self.reset_attitude_filters(initial_state)
@@ -180,7 +181,7 @@ class Autopilot:
         return (*_gains(p.x), *_gains(p.y), *_gains(p.z), *_gains(p.phi), *_gains(p.theta), *_gains(p.psi),
                 p.boundary_pos_m_s, p.boundary_att_rad_s, p.tilt_max_rad, math.cos(p.tilt_max_rad), self.m_tilde,
                 self.g, self.lean_floor_n, self.ix, self.iy, self.iz, p.cmd_filter_omega_rad_s, p.cmd_filter_zeta,
-                self.dt_s, self.torque_rp_n_m, self.torque_y_n_m)
+                self.dt_s, *self.att_accel_max_rad_s2)
 
     def set_target(self, target: Target, t_s: float) -> None:
         """Hold a new target from time t_s (s). The caller validates it; here it must be finite."""
