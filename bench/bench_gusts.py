@@ -1,6 +1,7 @@
 """Gust level, window and axes, and another mission, on seeds nothing was tuned on: the improved law against off.
 
-Case 1's gust scaled 0.25x-2.5x, moved to 55-75 s, on three axes, and the circle mission; per condition the
+Case 1's gust scaled 0.25x-2.5x, moved to 55-75 s, on three axes, the circle mission, and case 2's vehicle
+in case 1's gust x0.25 and x2.5 (case 2's own is about x1.4); per condition the
 per-seed median and worst IAE_dyn reduction and the worst payload acceleration over ``off`` of the same seed.
 
 Run: ``python bench/bench_gusts.py [--sensors ideal] [--first-seed 300] [--seeds 10] [--workers 2]``
@@ -31,6 +32,8 @@ CONDITIONS: dict[str, tuple[str, dict]] = {
     "gust x1 at 55-75 s": ("case1", {"gust": {"t_on_s": 55.0, "t_off_s": 75.0}}),
     "gust x1, 3 axes": ("case1", {"gust": {"axes": ["u", "v", "w"]}}),
     "circle mission": ("circle", {}),
+    "case 2 vehicle, x0.25": ("case2", {"gust": {"scale": 0.25 * CASE1_GUST_SCALE}}),
+    "case 2 vehicle, x2.5": ("case2", {"gust": {"scale": 2.5 * CASE1_GUST_SCALE}}),
 }
 
 
