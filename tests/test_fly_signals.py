@@ -33,12 +33,20 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _as_from_a_terminal() -> None:
+    """The child's SIGINT and SIGTERM at their defaults, as a command typed in a terminal has them: a test run
+    started in the background by a non-interactive shell inherits SIGINT ignored, which Python then keeps."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 128 + signal.SIGTERM), (signal.SIGINT, 130)])
 def test_fly_stops_its_children_on_a_signal(tmp_path: Path, sig: int, code: int) -> None:
     p = subprocess.Popen(
         [sys.executable, "-m", "mission", "fly", "--attenuation", "off", "--seeds", "1", "--quiet",
          "--runs-dir", str(tmp_path / "runs")],
         cwd=ROOT, env={**os.environ, "MAVLINK20": "1"}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_as_from_a_terminal,
     )
     try:
         t0 = time.monotonic()
@@ -62,10 +70,15 @@ def test_a_signal_while_processes_start_is_raised_once_they_are_known() -> None:
     from mission.fly import signals_deferred
 
     reached_end = False
-    with pytest.raises(KeyboardInterrupt), signals_deferred():
-        os.kill(os.getpid(), signal.SIGINT)
-        for _ in range(1000):  # the interpreter runs handlers between bytecodes: ours only records it
-            pass
-        reached_end = True
-    assert reached_end
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # Python's own SIGINT handler, whatever this process inherited (ignored, when started in the background)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt), signals_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the interpreter runs handlers between bytecodes: ours only records it
+                pass
+            reached_end = True
+        assert reached_end
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, inherited)
