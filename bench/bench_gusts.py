@@ -19,11 +19,11 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mission.metrics import against_off  # noqa: E402
 from mission.simulate import RunSpec, run_many  # noqa: E402
 
 CASE1_GUST_SCALE = 1.5
 """sitl/scenarios/case1.toml's [gust] scale."""
-PERCENT = 100.0
 CONDITIONS: dict[str, tuple[str, dict]] = {
     "gust x0.25": ("case1", {"gust": {"scale": 0.25 * CASE1_GUST_SCALE}}),
     "gust x0.5": ("case1", {"gust": {"scale": 0.5 * CASE1_GUST_SCALE}}),
@@ -53,10 +53,7 @@ def main() -> int:
                 tags.append((name, s, law))
     res = dict(zip(tags, run_many(specs, a.workers), strict=True))
     for name in CONDITIONS:
-        red = [PERCENT * (1.0 - res[(name, s, "improved")]["iae_dyn_m_s"] / res[(name, s, "off")]["iae_dyn_m_s"])
-               for s in seeds]
-        acc = [res[(name, s, "improved")]["payload_acc_rms_m_s2"] / res[(name, s, "off")]["payload_acc_rms_m_s2"]
-               for s in seeds]
+        red, acc = against_off([res[(name, s, "improved")] for s in seeds], [res[(name, s, "off")] for s in seeds])
         print(f"{a.sensors} {name:20s} IAE_dyn reduction median {statistics.median(red):5.1f} %, worst "
               f"{min(red):6.1f} % | payload acceleration / off median {statistics.median(acc):.2f}, worst "
               f"{max(acc):.2f} ({len(red)} seeds)")

@@ -21,9 +21,8 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mission.metrics import against_off  # noqa: E402
 from mission.simulate import RunSpec, run_many  # noqa: E402
-
-PERCENT = 100.0
 
 
 def main() -> int:
@@ -45,9 +44,7 @@ def main() -> int:
     res = run_many(specs, a.workers)
     off, rest = res[:count], res[count:]
     for i, (k, q, idn) in enumerate(conds):
-        runs = rest[i * count:(i + 1) * count]
-        red = [PERCENT * (1.0 - r["iae_dyn_m_s"] / o["iae_dyn_m_s"]) for r, o in zip(runs, off, strict=True)]
-        acc = [r["payload_acc_rms_m_s2"] / o["payload_acc_rms_m_s2"] for r, o in zip(runs, off, strict=True)]
+        red, acc = against_off(rest[i * count:(i + 1) * count], off)
         print(f"declared k x{k:<5} payload_accel_psd {q:<7g} identification {'on ' if idn else 'off'}: IAE_dyn "
               f"reduction median {statistics.median(red):7.1f} %, worst {min(red):8.1f} % | acceleration / off "
               f"worst {max(acc):6.2f} ({sum(x > 1.0 for x in acc)} of {count} seeds above)", flush=True)

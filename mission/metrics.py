@@ -126,3 +126,14 @@ def crashed_from_log(log) -> bool:  # log: sitl.sim.SimLog
     """``crashed_from_states`` of an in-process ``SimLog`` (state columns z, vz, phi, theta)."""
     st = log["state"]
     return crashed_from_states(st[:, 2], st[:, 9], st[:, 3], st[:, 4])
+
+
+PERCENT = 100.0
+
+
+def against_off(runs: list[dict], offs: list[dict]) -> tuple[list[float], list[float]]:
+    """Per seed, a law's flights against ``off`` of the same seed (JSON run records, paired in order): the
+    IAE_dyn reduction (%) and the payload acceleration RMS over ``off``'s."""
+    red = [PERCENT * (1.0 - r["iae_dyn_m_s"] / o["iae_dyn_m_s"]) for r, o in zip(runs, offs, strict=True)]
+    acc = [r["payload_acc_rms_m_s2"] / o["payload_acc_rms_m_s2"] for r, o in zip(runs, offs, strict=True)]
+    return red, acc
