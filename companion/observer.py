@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
 import scipy.linalg
 
@@ -56,6 +55,9 @@ def observer_matrices(model: NominalModel) -> dict[str, np.ndarray]:
 
 def observer_gain(model: NominalModel, p: ObserverParams) -> np.ndarray:
     """L (2x2) from the dual LQR: K = lqr(A22^T, A12^T, Q, R), L = K^T; poles of A22 - L A12 are stable."""
+    import control  # python-control's LQR; here, not at the top: it loads matplotlib (~1.3 s of CPU), which a
+    # companion flying the Kalman filter (the default) would pay at every start
+
     mats = observer_matrices(model)
     k, _, _ = control.lqr(mats["A22"].T, mats["A12"].T, np.diag([p.q_vel, p.q_pos]), p.r * np.eye(2))
     return np.asarray(k).T

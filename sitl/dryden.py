@@ -17,7 +17,6 @@ from functools import cached_property
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 from numba import njit
 
 from sitl.params import GustParams
@@ -215,8 +214,8 @@ def _impulse_numerators(ad: np.ndarray, c: np.ndarray, g: np.ndarray) -> tuple[n
 def _simulate(model: _DiscreteModel, e: np.ndarray) -> np.ndarray:
     """Output y[0..N-1] of the exact state recursion driven by standard normals ``e`` (N x n).
 
-    Row 0 draws x[0] ~ N(0, P); row k >= 1 draws w[k-1] ~ N(0, Qd). Run with lfilter, one per state
-    dimension: the same sample path as the Python loop, at C speed.
+    Row 0 draws x[0] ~ N(0, P); row k >= 1 draws w[k-1] ~ N(0, Qd). Run as IIR filters (``_iir``), one per
+    state dimension: the same sample path as the Python loop, at compiled speed.
     """
     s_p, s_q = _sqrt_cov(model.p), _sqrt_cov(model.qd)
     n = model.ad.shape[0]
@@ -228,7 +227,7 @@ def _simulate(model: _DiscreteModel, e: np.ndarray) -> np.ndarray:
     # State-to-input maps are the identity; y[k] = sum_j sum_m C Ad^m e_j drive[k-m, j].
     den, nums = _impulse_numerators(model.ad, model.c, np.eye(n))
     for j in range(n):
-        y += scipy.signal.lfilter(nums[j], den, drive[:, j])
+        y += _iir(np.concatenate((nums[j], np.zeros(den.size - nums[j].size))), den, drive[:, j])
     return y
 
 
@@ -245,6 +244,24 @@ def gust_envelope(t_s: np.ndarray, t_on_s: float, t_off_s: float, ramp_s: float)
     # Fraction of a ramp completed at each end; min() keeps overlapping ramps continuous.
     frac = np.clip(np.minimum(t - t_on_s, t_off_s - t) / ramp_s, 0.0, 1.0)
     return np.where(inside, 0.5 * (1.0 - np.cos(math.pi * frac)), 0.0)
+
+
+@njit(cache=True)
+def _iir(b, a, x):  # noqa: ANN001, ANN202
+    """y = (b / a)(z^-1) x for 1-D float arrays, ``b`` and ``a`` of one length and ``a[0] = 1`` (transposed direct
+    form II, as ``scipy.signal.lfilter`` computes it, whose results it reproduces bit for bit). Compiled here rather
+    than imported: ``scipy.signal`` costs every SITL process 0.8 s of start-up for this one function."""
+    n = a.shape[0]
+    z = np.zeros(n - 1)
+    y = np.empty_like(x)
+    for k in range(x.shape[0]):
+        xk = x[k]
+        yk = z[0] + b[0] * xk
+        for i in range(n - 2):
+            z[i] = z[i + 1] + xk * b[i + 1] - yk * a[i + 1]
+        z[n - 2] = xk * b[n - 1] - yk * a[n - 1]
+        y[k] = yk
+    return y
 
 
 @njit(cache=True)

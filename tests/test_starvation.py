@@ -1,11 +1,12 @@
 """A starved companion is never worse than ``off``: real time, real processes, the companion SIGSTOPped for 200 ms
 every second (the issue's starvation) through a climb, a 14 s gust in a hold, and the landing.
 
-Both laws fly the same short mission over MAVLink (``mission.fly``), one after the other, each starved from 2 s
-into the mission. The improved law's log must show the supervisor's health at 0 and its weight faded within a
-second of the first stall, its targets must carry no correction feed-forward on a late frame, and the payload
-(IAE_dyn and RMS acceleration, from the SITL's truth) must be within 5 % of ``off``'s. Nothing asserts a
-duration: the stalls are wall-clock, but what is checked is the flights' own frame times and truth.
+Both laws fly the same short mission over MAVLink (``mission.fly``), side by side (each on its own ports and
+clock), each starved from 2 s into the mission. The improved law's log must show the supervisor's health at 0 (a
+delay) and its weight faded within a second of the first stall, its targets must carry no correction feed-forward
+on a late frame, and the payload (IAE_dyn and RMS acceleration, from the SITL's truth) must be within 5 % of
+``off``'s. Nothing asserts a duration: the stalls are wall-clock, but what is checked is the flights' own frame
+times and truth.
 """
 
 from __future__ import annotations
@@ -86,24 +87,27 @@ def _in_mission(log: Path) -> Callable[[], bool]:
     return armed
 
 
-def _fly_starved(spec: FlySpec) -> tuple[dict[str, Any], int]:
-    """One flight with its companion stopped STOP_S every STOP_PERIOD_S from its first mission frame."""
-    fl = Flight(spec)
-    stopper = None
+def _fly_starved(specs: dict[str, FlySpec]) -> dict[str, tuple[dict[str, Any], int]]:
+    """The flights at once (real time: each mostly waits on its clock), every companion stopped STOP_S every
+    STOP_PERIOD_S from its mission time ARM_T_S; per flight, its record and the SIGSTOPs sent."""
+    fls = {k: Flight(s) for k, s in specs.items()}
+    stoppers: dict[str, Stopper] = {}
     try:
-        fl.start()
-        assert fl.comp is not None
-        log = spec.run_dir / COMPANION_LOG
-        stopper = Stopper(fl.comp.pid, STOP_S, STOP_PERIOD_S, _in_mission(log))
-        while not fl.done():  # Flight's own dead-man ends a hung flight
+        for k, fl in fls.items():
+            fl.start()
+            assert fl.comp is not None
+            stoppers[k] = Stopper(fl.comp.pid, STOP_S, STOP_PERIOD_S, _in_mission(specs[k].run_dir / COMPANION_LOG))
+        while not all(fl.done() for fl in fls.values()):  # each Flight's own dead-man ends a hung flight
             time.sleep(POLL_S)
-        stopper.stop()
-        return fl.finish(), stopper.stops
+        for st in stoppers.values():
+            st.stop()
+        return {k: (fl.finish(), stoppers[k].stops) for k, fl in fls.items()}
     finally:
-        if stopper is not None:
-            stopper.stop()
-        for p in fl.processes():
-            stop_process(p)
+        for st in stoppers.values():
+            st.stop()
+        for fl in fls.values():
+            for p in fl.processes():
+                stop_process(p)
 
 
 @pytest.fixture(scope="module")
@@ -111,13 +115,11 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[dict[st
     d = tmp_path_factory.mktemp("starve")
     (d / "starve.toml").write_text(SCENARIO)
     (d / "starve.waypoints").write_text(MISSION)
-    out = {}
-    for law in ("off", "improved"):
-        spec = FlySpec(str(d / "starve.toml"), law, 0, d / law, mission=str(d / "starve.waypoints"), lockstep=False,
-                       vehicle="paper_case1", takeoff_handover_m=GROUND_HANDOVER_M, keep_log=True,
-                       companion_args=("--guid-timeout-s", str(GUID_TIMEOUT_S), "--stale-s", str(STALE_S)))
-        out[law] = _fly_starved(spec)
-    return out
+    specs = {law: FlySpec(str(d / "starve.toml"), law, 0, d / law, mission=str(d / "starve.waypoints"),
+                          lockstep=False, vehicle="paper_case1", takeoff_handover_m=GROUND_HANDOVER_M, keep_log=True,
+                          companion_args=("--guid-timeout-s", str(GUID_TIMEOUT_S), "--stale-s", str(STALE_S)))
+             for law in ("off", "improved")}
+    return _fly_starved(specs)
 
 
 def test_the_supervisor_fades_a_starved_correction_within_a_second(flights) -> None:  # noqa: ANN001
@@ -134,6 +136,7 @@ def test_the_supervisor_fades_a_starved_correction_within_a_second(flights) -> N
     t_first = t[first]
     faded = next(r["t"] for r in frames[first:] if r["weight"] == 0.0)
     assert faded - t_first <= FADE_S  # frame time: the fade is the frames' own, not the wall's
+    assert "delay" in {r.get("cause") for r in frames if r.get("health", 1.0) == 0.0}  # a stall reads as delay
     later = [r for r in frames if r["t"] > t_first + FADE_S]
     assert sum(r["weight"] < 0.5 for r in later) > 0.8 * len(later)  # it recurs: kept off
 

@@ -1,19 +1,12 @@
 """The supervisor fades the correction when frames come late, in bursts or not at all, or when the companion
-itself is starved; the pure function first, then the pipeline, then a real companion SIGSTOPped in flight."""
+itself is starved; the pure function, then the pipeline (a real companion SIGSTOPped in flight:
+``tests/test_starvation.py``)."""
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import signal
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import pytest
-from conftest import ROOT, SHORT_MISSION, free_udp_port
 
 from companion.identify import Identified
 from companion.model import LawParams, NominalModel, SupervisorParams, load_config
@@ -22,15 +15,11 @@ from companion.supervisor import FrameSignals, Supervisor, model_mismatch, ramp_
 from flightcore.missionfile import load_mission
 from flightcore.records import Telemetry
 from flightcore.trajectory import RefSample
-from mission.fly import child_env, stop_process
 
 PERIOD_S = 0.01
 P = SupervisorParams()
 STOP_S = 0.2
 """The issue's starvation: a SIGSTOP of 200 ms every second."""
-STOPS = 6
-DEADMAN_S = 120.0
-"""Only a dead-man for a hung process; nothing asserts a duration."""
 
 
 def _feed(sup: Supervisor, t0: float, n: int, delay_of=lambda k: 0.0, lag_s: float = 0.0) -> list[float]:  # noqa: ANN001
@@ -188,49 +177,3 @@ def test_faded_target_is_the_reference_at_zero_and_the_law_at_one() -> None:
     assert (zero.pos_m, zero.vel_m_s, zero.acc_m_s2) == (r.pos, r.vel, r.acc)
     half = faded(target, RefSample(r.pos, r.vel, r.acc, r.yaw_rad, r.yaw_rate_rad_s, r.stage), 0.5)
     assert half.pos_m[2] == pytest.approx(0.5 * (target.pos_m[2] + r.pos[2]))
-
-
-def test_a_starved_companion_fades_its_correction(tmp_path: Path) -> None:
-    """Real time, real processes: the companion SIGSTOPped for 200 ms every second in flight (the issue's
-    starvation) sends the mission reference, not a correction computed from stale frames; the flight goes on."""
-    mission = tmp_path / "hold.waypoints"
-    mission.write_text(SHORT_MISSION.replace("\t16\t2\t", "\t16\t12\t"))  # hold 12 s
-    log = tmp_path / "companion.jsonl"
-    port = free_udp_port()
-    with open(tmp_path / "sitl.out", "w") as so, open(tmp_path / "comp.out", "w") as co:
-        comp = subprocess.Popen([sys.executable, "-m", "companion", f"udpin:127.0.0.1:{port}", "--mission",
-                                 str(mission), "--vehicle", "paper_case1", "--log", str(log), "--quiet",
-                                 "--attenuation", "improved"],
-                                cwd=ROOT, env=child_env(), stdout=co, stderr=subprocess.STDOUT)
-        sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--out", f"udpout:127.0.0.1:{port}"], cwd=ROOT,
-                                env=child_env(), stdout=so, stderr=subprocess.STDOUT)
-        try:
-            t0 = time.monotonic()
-            while not _frames(log, lambda r: r["t"] > 4.0):  # climbed and holding
-                assert comp.poll() is None and time.monotonic() - t0 < DEADMAN_S, (tmp_path / "comp.out").read_text()
-                time.sleep(0.1)
-            for _ in range(STOPS):
-                os.kill(comp.pid, signal.SIGSTOP)
-                time.sleep(STOP_S)
-                os.kill(comp.pid, signal.SIGCONT)
-                time.sleep(1.0 - STOP_S)
-            assert comp.wait(DEADMAN_S) == 0, (tmp_path / "comp.out").read_text()
-        finally:
-            if comp.poll() is None:
-                os.kill(comp.pid, signal.SIGCONT)
-            stop_process(sitl)
-            stop_process(comp)
-    frames = _frames(log, lambda r: r["phase"] == "mission")
-    starved = [r["weight"] for r in frames if 4.0 < r["t"] < 4.0 + STOPS]
-    assert starved and min(starved) == 0.0, starved[:50]
-    health = [r["health"] for r in frames if 4.0 < r["t"] < 4.0 + STOPS]
-    assert min(health) == 0.0 and {r["cause"] for r in frames if r["health"] == 0.0} >= {"delay"}
-    assert sum(w < 0.5 for w in starved) > len(starved) / 2  # off most of the time while it recurs
-
-
-def _frames(log: Path, pred) -> list[dict]:  # noqa: ANN001
-    if not log.exists():
-        return []
-    data = log.read_bytes()
-    recs = [json.loads(x) for x in data[: data.rfind(b"\n") + 1].splitlines()]
-    return [r for r in recs if r.get("type") == "frame" and pred(r)]

@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import qmc
 
 from companion.pipeline import LAWS
 
@@ -123,6 +122,7 @@ class CampaignSpec:
         if self.sampling == "random":
             u = np.random.default_rng(self.rng_seed).random((self.samples, len(fs)))
         else:
+            from scipy.stats import qmc  # here: scipy.stats costs every `mission` command 0.9 s of start-up
             u = qmc.LatinHypercube(d=len(fs), seed=self.rng_seed).random(self.samples)
         return [{f.name: f.at(float(u[i, j])) for j, f in enumerate(fs)} for i in range(self.samples)]
 
