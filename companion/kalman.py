@@ -26,6 +26,10 @@ from companion.model import KalmanParams, NominalModel
 from flightcore.records import Telemetry
 
 GUST_FORCE_INIT_STD_N = 5.0
+PAYLOAD_VEL_INIT_STD_M_S = 0.5
+"""Prior 1-sigma of the payload's vertical velocity at a start (m/s)."""
+ROW_ZP, ROW_VZP, ROW_GUST = 2, 3, 4
+"""The payload's height and velocity and the gust force in the state (``kalman_model``)."""
 ROW_POS, ROW_VEL, ROW_NET = range(3)
 """Measurement kinds: height, vertical velocity, net vertical force on the UAV (``kalman_model``'s H_N)."""
 
@@ -151,7 +155,11 @@ class PayloadKalman:
         """Estimate on from now with this model (an identified payload), without a jump in what the filters
         explain: the static "gust force" that the old model's mismatch left (the detector's washed-out part) is
         moved into the spring, the payload's position following the spring's pull under the new stiffness.
-        Covariances are kept; the discretisations are recomputed."""
+        The discretisations are recomputed, and the payload's and the gust force's covariances start again from
+        their priors (uncorrelated): what the filter was sure of about them it had learnt through the old model.
+        Kept, they left it sure of a payload it had got wrong: a spring declared 23 % soft and identified after a
+        gust (realistic sensors, case 1 seed 302) rang on, its swing taken for a gust force the law held the UAV
+        against, the payload's acceleration 3.5x off's, against 2.2x with the priors (docs/estimation.md)."""
         old, self.model = self.model, model
         self._kd_u = model.drag_k[0]
         self.A, self.B, self.H_net = kalman_model(model, self.p)
@@ -165,6 +173,12 @@ class PayloadKalman:
         x[:, 4] -= f_static
         if math.isfinite(self.f_slow.y):
             self.f_slow.y -= f_static
+        cov = self.bank.P
+        for i, std in ((ROW_ZP, self.p.init_payload_std_m), (ROW_VZP, PAYLOAD_VEL_INIT_STD_M_S),
+                       (ROW_GUST, GUST_FORCE_INIT_STD_N)):
+            cov[:, i, :] = 0.0
+            cov[:, :, i] = 0.0
+            cov[:, i, i] = std * std
 
     def _mats(self, dt: float) -> tuple[np.ndarray, ...]:
         """Phi, Gamma (shared) and the filters' stacked Qd for a sample interval (cached per microsecond)."""
@@ -183,7 +197,8 @@ class PayloadKalman:
         m, p = self.model, self.p
         z = tel.pos_m[2]
         x0 = [z, tel.vel_m_s[2], z - m.rest_length_m - m.sag_m + self._offset, 0.0, 0.0]
-        p0 = [p.pos_std_m**2, p.vel_std_m_s**2, p.init_payload_std_m**2, 0.5**2, GUST_FORCE_INIT_STD_N**2]
+        p0 = [p.pos_std_m**2, p.vel_std_m_s**2, p.init_payload_std_m**2, PAYLOAD_VEL_INIT_STD_M_S**2,
+              GUST_FORCE_INIT_STD_N**2]
         if p.gust_force_omega_rad_s > 0.0:
             x0.append(0.0)
             p0.append(1.0)
