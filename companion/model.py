@@ -218,6 +218,10 @@ class IdentifyParams:
     apply_sigmas: float = 3.0
     """... and the move is this many of its 1-sigmas: a significant move, so that one the identification is
     unsure of, or the wandering of a converged one, is not re-applied again and again."""
+    apply_sigmas_stiffer: float = 0.0
+    """> 0: a stiffness move upwards needs only this many 1-sigmas. The law tolerates a spring modelled too stiff
+    (declared 1.25x: at most 0.9x off's acceleration) but not one modelled too soft (0.77x: unstable in the gust,
+    realistic sensors), so a stiffer fit is taken on less evidence than a softer one. 0: ``apply_sigmas``."""
     apply_max_gust_weight: float = 0.5
     """... and not while the Kalman filter reads a gust (its gust weight above this): a model applied then moves
     the gust's slow part, taken for the old model's static mismatch, into the spring (case 2 seed 0, declared
@@ -240,7 +244,8 @@ class IdentifyParams:
             "noise_floor_factor", "hover_rel_std", "apply_max_gust_weight",
             "min_residual_n_s2", "min_ratio", "max_ratio", "apply_rel_change", "apply_max_rel_std", "apply_sigmas",
             "apply_max_stiffness_rel_std",
-        ), non_negative=("settle_s", "gate_hold_s", "accel_noise_std_m_s2", "hover_window_s"))
+        ), non_negative=("settle_s", "gate_hold_s", "accel_noise_std_m_s2", "hover_window_s",
+                         "apply_sigmas_stiffer"))
         if not self.min_ratio < 1.0 < self.max_ratio:
             raise ValueError(f"need min_ratio < 1 < max_ratio, got {self.min_ratio}, {self.max_ratio}")
 

@@ -128,15 +128,17 @@ class CompanionPipeline:
             return
         cur = self.estimator.model  # type: ignore[attr-defined]
 
-        def moved(new: float, old: float, rel_std: float, max_rel_std: float) -> bool:
+        def moved(new: float, old: float, rel_std: float, max_rel_std: float, sigmas: float) -> bool:
             """A move the identification is sure of: large enough, and large against its own uncertainty."""
             change = abs(new / old - 1.0)
-            return rel_std <= max_rel_std and change >= max(p.apply_rel_change, p.apply_sigmas * rel_std)
+            return rel_std <= max_rel_std and change >= max(p.apply_rel_change, sigmas * rel_std)
 
-        m_moved = moved(idn.mass_kg, cur.payload_mass_kg, idn.mass_rel_std, p.apply_max_rel_std)
-        # k = m_p w^2: the stiffness moves only once the mass it is made of is known
+        m_moved = moved(idn.mass_kg, cur.payload_mass_kg, idn.mass_rel_std, p.apply_max_rel_std, p.apply_sigmas)
+        # k = m_p w^2: the stiffness moves only once the mass it is made of is known; upwards on less evidence
+        stiffer = idn.stiffness_n_m > cur.stiffness_n_m and p.apply_sigmas_stiffer > 0.0
         k_moved = idn.mass_rel_std <= p.apply_max_rel_std and moved(
-            idn.stiffness_n_m, cur.stiffness_n_m, idn.stiffness_rel_std, p.apply_max_stiffness_rel_std)
+            idn.stiffness_n_m, cur.stiffness_n_m, idn.stiffness_rel_std, p.apply_max_stiffness_rel_std,
+            p.apply_sigmas_stiffer if stiffer else p.apply_sigmas)
         confirm = getattr(self.law, "model_confirmed", None)
         if idn.mass_rel_std <= p.apply_max_rel_std and confirm is not None:
             confirm()  # the mass is known (and applied below if it moved): a static force is no longer its error

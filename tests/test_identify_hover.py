@@ -125,3 +125,19 @@ def test_an_identified_model_waits_for_calm_air() -> None:
         pipe._schedule(sure)
         assert pipe.model_updates == applied
     assert pipe.estimator.model.payload_mass_kg == pytest.approx(0.8 * m.payload_mass_kg)
+
+
+def test_a_stiffer_spring_is_applied_on_less_evidence_than_a_softer_one() -> None:
+    """Realistic profile: a stiffness 12 % off at a 5 % sigma (2.4 sigmas) is applied upwards, not downwards (a
+    spring modelled soft is what the law cannot stand)."""
+    sc = load_scenario("case1", sensors="realistic")
+    ref = load_mission(sc.mission).to_trajectory()
+    cfg = load_config(sc.vehicle, "realistic")
+    assert cfg.identify.apply_sigmas_stiffer < 2.4 < cfg.identify.apply_sigmas
+    m = cfg.model
+    for scale, applied in ((1.12, 1), (0.88, 0)):
+        pipe = CompanionPipeline(cfg, ref, "improved")
+        pipe.estimate = Estimate(1.0, 0.0, 0.0, 0.0, 0.0, gust_weight=0.0)
+        pipe._schedule(Identified(m.payload_mass_kg, scale * m.stiffness_n_m, 0.01, 0.05, 500, 0))
+        assert pipe.model_updates == applied
+        assert pipe.estimator.model.stiffness_n_m == pytest.approx((scale if applied else 1.0) * m.stiffness_n_m)
