@@ -43,7 +43,7 @@ class ExcitationParams:
     amplitude_m: float = 0.02
     """Peak height offset of the UAV target (m)."""
     duration_s: float = 3.0
-    """Length of the Hann-windowed burst (s); about three periods of the paper's springs."""
+    """Length of the windowed burst (s); about three periods of the paper's springs."""
     settle_s: float = 1.0
     """Hold time before the burst starts (the take-off's transient rings down meanwhile)."""
     search_s: float = 60.0

@@ -28,8 +28,8 @@ from flightcore.records import Telemetry
 GUST_FORCE_INIT_STD_N = 5.0
 PAYLOAD_VEL_INIT_STD_M_S = 0.5
 """Prior 1-sigma of the payload's vertical velocity at a start (m/s)."""
-ROW_ZP, ROW_VZP, ROW_GUST = 2, 3, 4
-"""The payload's height and velocity and the gust force in the state (``kalman_model``)."""
+X_Z, X_VZ, X_ZP, X_VZP, X_GUST = range(5)
+"""State indices (``kalman_model``): the UAV's height and velocity, the payload's, the gust force."""
 ROW_POS, ROW_VEL, ROW_NET = range(3)
 """Measurement kinds: height, vertical velocity, net vertical force on the UAV (``kalman_model``'s H_N)."""
 
@@ -167,18 +167,18 @@ class PayloadKalman:
         self._row_cache.clear()
         f_static = self.f_slow.y if math.isfinite(self.f_slow.y) else 0.0
         x = self.bank.x
-        rate = x[:, 1] - x[:, 3]
-        pull = old.stiffness_n_m * (x[:, 0] - x[:, 2] - old.rest_length_m) + old.damping_n_s_m * rate - f_static
-        x[:, 2] = x[:, 0] - model.rest_length_m - (pull - model.damping_n_s_m * rate) / model.stiffness_n_m
-        x[:, 4] -= f_static
+        rate = x[:, X_VZ] - x[:, X_VZP]
+        pull = (old.stiffness_n_m * (x[:, X_Z] - x[:, X_ZP] - old.rest_length_m) + old.damping_n_s_m * rate
+                - f_static)
+        x[:, X_ZP] = x[:, X_Z] - model.rest_length_m - (pull - model.damping_n_s_m * rate) / model.stiffness_n_m
+        x[:, X_GUST] -= f_static
         if math.isfinite(self.f_slow.y):
             self.f_slow.y -= f_static
-        cov = self.bank.P
-        for i, std in ((ROW_ZP, self.p.init_payload_std_m), (ROW_VZP, PAYLOAD_VEL_INIT_STD_M_S),
-                       (ROW_GUST, GUST_FORCE_INIT_STD_N)):
+        cov, prior = self.bank.P, self._prior_var()
+        for i in (X_ZP, X_VZP, X_GUST):
             cov[:, i, :] = 0.0
             cov[:, :, i] = 0.0
-            cov[:, i, i] = std * std
+            cov[:, i, i] = prior[i]
 
     def _mats(self, dt: float) -> tuple[np.ndarray, ...]:
         """Phi, Gamma (shared) and the filters' stacked Qd for a sample interval (cached per microsecond)."""
@@ -193,20 +193,24 @@ class PayloadKalman:
             mats = cache[key] = (phi, gam, np.stack([e[2] for e in each]))
         return mats
 
+    def _prior_var(self) -> list[float]:
+        """Each state's prior variance at a start (and, for the payload and the gust force, at a model change)."""
+        p = self.p
+        var = [p.pos_std_m**2, p.vel_std_m_s**2, p.init_payload_std_m**2, PAYLOAD_VEL_INIT_STD_M_S**2,
+               GUST_FORCE_INIT_STD_N**2]
+        if p.gust_force_omega_rad_s > 0.0:
+            var.append(1.0)
+        if p.accel_bias_std_m_s2 > 0.0:
+            var.append(p.accel_bias_std_m_s2**2)
+        return var
+
     def _start(self, tel: Telemetry) -> None:
         m, p = self.model, self.p
         z = tel.pos_m[2]
         x0 = [z, tel.vel_m_s[2], z - m.rest_length_m - m.sag_m + self._offset, 0.0, 0.0]
-        p0 = [p.pos_std_m**2, p.vel_std_m_s**2, p.init_payload_std_m**2, PAYLOAD_VEL_INIT_STD_M_S**2,
-              GUST_FORCE_INIT_STD_N**2]
-        if p.gust_force_omega_rad_s > 0.0:
-            x0.append(0.0)
-            p0.append(1.0)
-        if p.accel_bias_std_m_s2 > 0.0:
-            x0.append(0.0)
-            p0.append(p.accel_bias_std_m_s2**2)
+        x0 += [0.0] * (self.n - len(x0))  # the gust force's rate and the accelerometer's bias, if modelled
         self.bank.x[:] = x0
-        self.bank.P[:] = np.diag(p0)
+        self.bank.P[:] = np.diag(self._prior_var())
         self._t = min(tel.pos_t_s, tel.vel_t_s)
         self._seen = (-math.inf, -math.inf, -math.inf)
         self._u_t = -math.inf

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from companion.kalman import GUST_FORCE_INIT_STD_N, PAYLOAD_VEL_INIT_STD_M_S, ROW_GUST, ROW_VZP, ROW_ZP, PayloadKalman
+from companion.kalman import GUST_FORCE_INIT_STD_N, PAYLOAD_VEL_INIT_STD_M_S, X_GUST, X_VZP, X_ZP, PayloadKalman
 from companion.model import load_config
 from flightcore.records import Telemetry
 
@@ -27,11 +27,11 @@ def test_set_model_restores_the_payload_and_gust_priors_and_keeps_the_uav_s() ->
     for i in range(500):  # 10 s of hover: the filter is sure of the payload it models
         kf.update(_hover(i * PERIOD_S, thrust))
     before = kf.bank.P.copy()
-    assert (before[:, ROW_ZP, ROW_ZP] < 0.1 * cfg.kalman.init_payload_std_m**2).all()
+    assert (before[:, X_ZP, X_ZP] < 0.1 * cfg.kalman.init_payload_std_m**2).all()
     kf.set_model(replace(cfg.model, stiffness_n_m=1.3 * cfg.model.stiffness_n_m))
     after = kf.bank.P
-    for row, std in ((ROW_ZP, cfg.kalman.init_payload_std_m), (ROW_VZP, PAYLOAD_VEL_INIT_STD_M_S),
-                     (ROW_GUST, GUST_FORCE_INIT_STD_N)):
+    for row, std in ((X_ZP, cfg.kalman.init_payload_std_m), (X_VZP, PAYLOAD_VEL_INIT_STD_M_S),
+                     (X_GUST, GUST_FORCE_INIT_STD_N)):
         assert np.allclose(after[:, row, row], std**2)
         off_diagonal = np.delete(after[:, row, :], row, axis=1)
         assert not off_diagonal.any()
