@@ -16,6 +16,8 @@ $(STAMP): pyproject.toml
 	$(VPY) -m pip install --quiet -e '.[test]'
 	# MAVProxy for the interop tests, without its ~1.5 GB of GUI dependencies (headless use only)
 	$(VPY) -m pip install --quiet --no-deps 'mavproxy>=1.8'
+	# numba's kernels compiled once here, not by every process the tests start in a fresh clone
+	$(VPY) -m labtools.precompile
 	touch $(STAMP)
 
 venv: $(STAMP)
