@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	# MAVProxy for the interop tests, without its ~1.5 GB of GUI dependencies (headless use only)
 	$(VPY) -m pip install --quiet --no-deps 'mavproxy>=1.8'
 	# numba's kernels compiled once here, not by every process the tests start in a fresh clone
-	$(VPY) -m labtools.precompile
+	$(VPY) -m mission.precompile
 	touch $(STAMP)
 
 venv: $(STAMP)

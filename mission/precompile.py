@@ -1,4 +1,4 @@
-"""Compile and cache the numba kernels once, at set-up: ``python -m labtools.precompile``.
+"""Compile and cache the numba kernels once, at set-up: ``python -m mission.precompile``.
 
 The SITL's physics and autopilot and the companion's filters and identifier are numba kernels with
 ``cache=True``: the first process to call one compiles it (about 20 s of CPU for all of them) and writes the cache
