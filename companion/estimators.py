@@ -48,6 +48,9 @@ class Estimate:
     valid: bool = True
     gust_weight: float = 1.0
     """Gust activity (0 calm, 1 gust) of a two-filter Kalman estimator (1 for the other estimators)."""
+    swing_m: float = 0.0
+    """Payload error a two-filter Kalman estimate hides in its fast filter's gust force as a tone at the payload's
+    frequency, times that filter's share of the estimate (``companion.swing``; 0 for the other estimators)."""
 
 
 class Estimator(Protocol):

@@ -23,6 +23,7 @@ from companion.estimators import (
 from companion.filters import GustGate, LowPass
 from companion.kalman_bank import KalmanBank, estimate_now
 from companion.model import KalmanParams, NominalModel
+from companion.swing import SwingMeter
 from flightcore.records import Telemetry
 
 GUST_FORCE_INIT_STD_N = 5.0
@@ -126,6 +127,7 @@ class PayloadKalman:
         self.bank = KalmanBank(len(self.Qcs), n)
         """Filter 0 is the fast (gust) one, filter 1 (if any) the calm one."""
         self.gust_gate, self.f_slow = self._gust_detector(params)
+        self.swing = SwingMeter(params.swing)
         self.gust_weight = 1.0
         self._blend_t = -math.inf
         self.restarts = 0
@@ -215,6 +217,7 @@ class PayloadKalman:
         self._seen = (-math.inf, -math.inf, -math.inf)
         self._u_t = -math.inf
         self.gust_gate, self.f_slow = self._gust_detector(p)
+        self.swing = SwingMeter(p.swing)
         self._blend_t = -math.inf
         self._started = True
 
@@ -251,19 +254,27 @@ class PayloadKalman:
         gust filter's force shows; while it is high the calm filter is restarted from the gust filter, so it takes
         over from a good state when the air calms (``estimate_now`` blends)."""
         bank = self.bank
-        if bank.size == 1:
+        if bank.size == 1:  # one filter: no calm one to hand over to, and no meter (``swing_m`` stays 0)
             return 1.0
+        m = self.model
+        f = float(bank.x[0, X_GUST])
+        self.swing.update(t_s, f, math.sqrt(m.stiffness_n_m / m.payload_mass_kg), m.stiffness_n_m)
         dt = t_s - self._blend_t if math.isfinite(self._blend_t) else 0.0
         self._blend_t = t_s
-        f = float(bank.x[0, 4])
         slow = self.f_slow.y
         # the slow part learns from forces within the detector's threshold of it only: a gust far above it would
         # otherwise linger in the slow part and read as a gust of the other sign for several washouts after it
         lim = self.p.gust_detect_n
         f_in = f if not math.isfinite(slow) else min(slow + lim, max(slow - lim, f))
-        w = self.gust_gate(f - self.f_slow(f_in, dt), dt)
+        tone = self.swing.tone_n if self.p.swing_in_detector else 0.0
+        w = self.gust_gate(f - self.f_slow(f_in, dt) - tone, dt)
         if w >= self.p.gust_hold_weight:
             bank.x[1], bank.P[1] = bank.x[0], bank.P[0]
+        elif w <= self.p.swing_resync_weight and self.swing.error_m > self.p.swing_resync_m:
+            # calm air, and the fast filter still swings with a payload error it took for a gust: it starts again
+            # from the calm filter, which read that swing as the payload, so the next gust starts from it
+            bank.x[0], bank.P[0] = bank.x[1], bank.P[1]
+            self.swing = SwingMeter(self.p.swing)
         self.gust_weight = w
         return w
 
@@ -332,4 +343,5 @@ class PayloadKalman:
         phi, gam, _ = self._mats(lag) if ahead else (self._e, self._no_input, None)
         z, vz, zp, vzp, f_gust = estimate_now(self.bank.x, w, phi, gam, self._u, ahead)
         fs = m.stiffness_n_m * (z - zp - m.rest_length_m) + m.damping_n_s_m * (vz - vzp)
-        return Estimate(tel.t_s, zp, vzp, z, vz, f_gust, fs, self.nis, gust_weight=self.gust_weight)
+        return Estimate(tel.t_s, zp, vzp, z, vz, f_gust, fs, self.nis, gust_weight=self.gust_weight,
+                        swing_m=w * self.swing.error_m)

@@ -12,6 +12,7 @@ from typing import Any
 
 from companion.excitation import ExcitationParams
 from companion.supervisor_params import SupervisorParams
+from companion.swing import SwingParams
 from companion.vehicle import load_vehicle
 from flightcore.config import ScenarioError, build_dataclass, check_ranges, merge_tables, read_toml
 
@@ -114,6 +115,17 @@ class KalmanParams:
     only from forces within ``gust_detect_n`` of its slow part, so that a strong gust does not linger in it."""
     gust_hold_weight: float = 0.5
     """Two filters: above this gust activity the calm filter is restarted from the fast one at every frame."""
+    swing_in_detector: bool = True
+    """Two filters: the tone the swing meter finds in the fast filter's force (a payload swing it has taken for
+    a gust) is taken out of the gust detector's input, so that the calm filter, which reads that swing as the
+    payload, takes over as soon as the gust is over (``companion.swing``)."""
+    swing_resync_weight: float = 0.1
+    """Two filters: at or below this gust activity, a tone in the fast filter's force restarts the fast filter
+    from the calm one (the hidden error is the fast filter's; the next gust must not start from it)."""
+    swing_resync_m: float = 0.005
+    """... once the error it hides exceeds this (m): a millimetre's tone after the take-off is no reason."""
+    swing: SwingParams = field(default_factory=SwingParams)
+    """The swing meter on the fast filter's gust force (its figure also feeds the supervisor's ``swing``)."""
     max_gap_s: float = 2.0
     """A sample this much later (or earlier) than the filter's time restarts it: after a link gap or an autopilot
     reboot the old estimate is worth nothing, and a garbage timestamp must not freeze the filter."""

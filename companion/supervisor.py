@@ -18,7 +18,9 @@ rings the payload instead of calming it. Per frame the supervisor turns each fig
   ``nis_window_s``;
 - **model**: the identification's evidence that the model in use is wrong (``model_mismatch``);
 - **saturation**: the share of frames over ``saturation_window_s`` whose correction sits at the law's position
-  or velocity bound (``SaturationMeter``): the law asks for more than it may do.
+  or velocity bound (``SaturationMeter``): the law asks for more than it may do;
+- **swing**: the payload error the Kalman filter hides in its gust-force estimate as a tone at the payload's
+  frequency (``companion.swing``): the law would act on a payload that is not where the filter says.
 
 The health figure is the lowest; the weight follows it, falling at most ``1 / fade_down_s`` per second and
 rising at most ``1 / fade_up_s``. The pipeline sends ``off + weight x (law - off)``: at weight 0 exactly the
@@ -45,7 +47,7 @@ PERIOD_SAMPLES = 50
 """Frame gaps kept for the median frame period."""
 SATURATION_TOLERANCE = 1e-6
 """A correction within this fraction of a limit is at it (the target's arithmetic rounds)."""
-INPUTS = ("delay", "gap", "rate", "order", "age", "lag", "nis", "model", "saturation")
+INPUTS = ("delay", "gap", "rate", "order", "age", "lag", "nis", "model", "saturation", "swing")
 """The health inputs, in the order of ``Health.inputs``."""
 
 
@@ -83,6 +85,8 @@ class FrameSignals:
     model_mismatch: float = 0.0
     correction: tuple[float, float, float] | None = None
     """The law's vertical correction (dz m, dvz m/s, daz m/s^2) over the reference, before the fade."""
+    swing_m: float = 0.0
+    """The payload error hidden in the gust-force estimate (``companion.swing.SwingMeter``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,6 +239,7 @@ class Supervisor:
             ramp_health(nis, p.nis_ok, p.nis_bad),
             ramp_health(sig.model_mismatch, p.model_ok_rel, p.model_bad_rel),
             ramp_health(self._sat.share(), p.saturation_ok_share, p.saturation_bad_share),
+            ramp_health(sig.swing_m, p.swing_ok_m, p.swing_bad_m),
         )
         target = min(inputs)
         # the frame's own timing (not held at its peak): whether its correction is still current when sent

@@ -58,6 +58,13 @@ class SupervisorParams:
     still trusted (``companion.supervisor.SaturationMeter``; never reached in a nominal case 1 or 2 flight)."""
     saturation_bad_share: float = 0.6
     saturation_window_s: float = 1.0
+    swing_ok_m: float = 0.005
+    """Payload error hidden in the gust-force estimate as a tone at the payload's frequency
+    (``companion.swing``, the Kalman filter's ``swing_m``) still trusted: a gust's force does not fit a tone
+    (in nominal flights the meter reads 0), and a few millimetres are the calm filter's own residue."""
+    swing_bad_m: float = 0.02
+    """Hidden error at which the correction is off (case 1 at 2.5x its gust, seed 309: 60-120 mm after the gust,
+    where the law pumped the payload)."""
     fade_down_s: float = 0.5
     """From full correction to none in at most this long once health drops (the issue asks within 1 s)."""
     fade_up_s: float = 3.0
@@ -73,7 +80,8 @@ class SupervisorParams:
         for ok, bad in (("delay_var_ok_s", "delay_var_bad_s"), ("gap_ok_periods", "gap_bad_periods"),
                         ("lag_ok_s", "lag_bad_s"), ("rate_ok_ratio", "rate_bad_ratio"),
                         ("order_ok_frames", "order_bad_frames"), ("age_ok_s", "age_bad_s"), ("nis_ok", "nis_bad"),
-                        ("model_ok_rel", "model_bad_rel"), ("saturation_ok_share", "saturation_bad_share")):
+                        ("model_ok_rel", "model_bad_rel"), ("saturation_ok_share", "saturation_bad_share"),
+                        ("swing_ok_m", "swing_bad_m")):
             if not getattr(self, bad) > getattr(self, ok) >= 0.0:
                 raise ValueError(f"need 0 <= {ok} < {bad}, got {getattr(self, ok)}, {getattr(self, bad)}")
         check_ranges(self, positive=("fade_down_s", "fade_up_s", "baseline_window_s", "peak_window_s", "max_step_s",

@@ -84,11 +84,12 @@ def test_observer_gain_places_well_damped_poles() -> None:
     assert np.allclose(observer_gain(cfg.model, cfg.observer)[:, 1], 0.0)
 
 
-@pytest.mark.parametrize(("kind", "settled_s"), [("kalman", 38.0), ("observer", 8.0)])
+@pytest.mark.parametrize(("kind", "settled_s"), [("kalman", 18.0), ("observer", 8.0)])
 def test_converges_from_a_wrong_initial_estimate(kind: str, settled_s: float) -> None:
-    """From 0.15 m off, in calm air. The two-filter Kalman estimator is slow at this: its fast filter reads the
-    error as a gust force swinging at the payload's frequency, and the detector hands over to the calm filter only
-    as that swing decays (measured: under 3 mm after ~37 s, 1 mm after ~46 s)."""
+    """From 0.15 m off, in calm air. The two-filter Kalman estimator's fast filter reads the error as a gust
+    force swinging at the payload's frequency; the swing meter (``companion.swing``) finds that tone and takes it
+    out of the gust detector, so the calm filter, which reads the swing as the payload, takes over (measured:
+    under 3 mm after 15.5 s, 1 mm after 20 s; without the meter 36.5 s and 46 s)."""
     sc = load_scenario("case1")
     sc = dataclasses.replace(sc, gust=dataclasses.replace(sc.gust, enabled=False))
     ref = load_mission(sc.mission).to_trajectory()
