@@ -10,6 +10,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import replace
 
+from companion import swing
 from companion.estimators import Estimate, Estimator
 from companion.excitation import burst, first_hold_s
 from companion.identify import Identified, PayloadIdentifier
@@ -240,6 +241,7 @@ def warm_up(cfg: CompanionConfig, reference: ReferenceFn, law: str = "improved",
     before the flight, not on its first mission frame, where that stall held a real-time take-off on the ground
     as stale telemetry and counts as the companion's own lag."""
     pipe = CompanionPipeline(cfg, reference, law, estimator)
+    swing.warm_up()
     weight_n = cfg.model.total_mass_kg * cfg.model.g_m_s2
     for k in range(WARM_UP_FRAMES):
         t = k * WARM_UP_PERIOD_S

@@ -108,6 +108,13 @@ def fit_tone(t, y, omega):  # noqa: ANN001, ANN201
     return r2, full[0], full[1]
 
 
+def warm_up() -> None:
+    """Load (or compile) the fit's kernel now, not on the first frame whose window is full (a real-time flight
+    would count that stall as the companion's own lag)."""
+    t = np.arange(8.0)
+    fit_tone(t, np.sin(t), 1.0)
+
+
 class SwingMeter:
     """Running estimate (m) of the payload error hidden in the gust-force estimate as a tone at the payload's
     frequency (``update``, one call per frame)."""

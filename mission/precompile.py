@@ -22,12 +22,14 @@ WARM_DURATION_S = 2.0
 
 def main() -> int:
     """Fly the warm-up flights and say how long compiling took (CPU seconds)."""
+    from companion import swing
     from mission.simulate import RunSpec, run_one
 
     cpu0 = time.process_time()
     for sensors in WARM_SENSORS:
         run_one(RunSpec(WARM_SCENARIO, WARM_LAW, 0, sensors=sensors,
                         scenario_overrides={"duration_s": WARM_DURATION_S}))
+    swing.warm_up()  # its window fills only after two payload periods
     print(f"numba kernels compiled and cached ({time.process_time() - cpu0:.1f} s CPU)", file=sys.stderr)
     return 0
 
