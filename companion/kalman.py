@@ -176,6 +176,7 @@ class PayloadKalman:
         x[:, X_GUST] -= f_static
         if math.isfinite(self.f_slow.y):
             self.f_slow.y -= f_static
+        self.swing = SwingMeter(self.p.swing)  # its window holds the old model's force, and a step now
         cov, prior = self.bank.P, self._prior_var()
         for i in (X_ZP, X_VZP, X_GUST):
             cov[:, i, :] = 0.0
@@ -252,7 +253,9 @@ class PayloadKalman:
     def _blend(self, t_s: float) -> float:
         """The gust filter's weight in the state estimate: 1 in a gust, 0 in calm air, from the gust activity the
         gust filter's force shows; while it is high the calm filter is restarted from the gust filter, so it takes
-        over from a good state when the air calms (``estimate_now`` blends)."""
+        over from a good state when the air calms (``estimate_now`` blends). The swing meter's tone (a payload
+        error the fast filter took for a gust) is left out of the detector's input, and once the air is calm with
+        such an error still hidden the fast filter is restarted from the calm one."""
         bank = self.bank
         if bank.size == 1:  # one filter: no calm one to hand over to, and no meter (``swing_m`` stays 0)
             return 1.0

@@ -181,20 +181,18 @@ class CompanionPipeline:
             self._observe(tel)
         # no correction before the hover look has ended: the law starts on the mass it finds
         target = self._hold_law.target(t_m, ref, None) if hold else self.law.target(t_m, ref, self.estimate)
+        if self.excite_at_s is not None and t_m >= self.excite_at_s:
+            target = self._excite(target, t_m - self.excite_at_s)
         corr = (target.pos_m[2] - ref.pos[2], target.vel_m_s[2] - ref.vel[2], target.acc_m_s2[2] - ref.acc[2])
         model = getattr(self.estimator, "model", self.cfg.model)
         nis = self.estimate.nis if self.estimate is not None else math.nan
-        swing = self.estimate.swing_m if self.estimate is not None else 0.0
-        sig = FrameSignals(sample_age_s(tel), nis, model_mismatch(self.identified, model), corr, swing)
+        swing_m = self.estimate.swing_m if self.estimate is not None else 0.0
+        sig = FrameSignals(sample_age_s(tel), nis, model_mismatch(self.identified, model), corr, swing_m)
         w = self.supervisor.update(tel.t_s, arrival_s, lag_s, sig)
         ff = self.supervisor.feed_forward
-        if not ((w >= 1.0 and ff >= 1.0) or self.law.name == "off"):
-            target = faded(target, ref, w, ff)
-        # the identification's burst is not part of the correction: the supervisor's fade leaves it whole (a
-        # wrong declared spring's swing in it reads as a hidden error, which must not take the burst away)
-        if self.excite_at_s is not None and t_m >= self.excite_at_s:
-            target = self._excite(target, t_m - self.excite_at_s)
-        return target
+        if (w >= 1.0 and ff >= 1.0) or self.law.name == "off":
+            return target
+        return faded(target, ref, w, ff)
 
     def _excite(self, target: Target, tau_s: float) -> Target:
         """The target with the excitation burst added to its height, at the spring frequency the companion

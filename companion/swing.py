@@ -13,7 +13,7 @@ the line leaves the sinusoid explains (R^2): a tone explains nearly all of it wi
 for synthetic low-passed noise, over 10 minutes). Where it does, the sinusoid's RMS over the spring's stiffness
 is the payload error the filter hides (m), which the supervisor's ``swing`` input turns into a health, and the
 sinusoid's present value is the tone the filter's gust detector leaves out (``PayloadKalman``).
-Pure: time is the frames'; the only state is the window of samples.
+Pure: time is the frames'; the state is the window of samples and the latest fit's figures.
 """
 
 from __future__ import annotations
@@ -42,10 +42,13 @@ class SwingParams:
     r2_hi: float = 0.97
     """... from which the whole sinusoid counts (a tone; between the two, in proportion)."""
     min_samples: int = 20
-    """Fewer samples in the window say nothing yet."""
+    """Fewer samples in the window say nothing yet (at 20 Hz a payload faster than about 12 rad/s is never
+    metered)."""
 
     def __post_init__(self) -> None:
         check_ranges(self, positive=("window_periods", "min_samples"))
+        if self.window_periods < 1.0:  # shorter, the sinusoid is nearly the line and the fit says nothing
+            raise ValueError(f"need window_periods >= 1, got {self.window_periods}")
         if not 0.0 <= self.r2_lo < self.r2_hi <= 1.0:
             raise ValueError(f"need 0 <= r2_lo < r2_hi <= 1, got {self.r2_lo}, {self.r2_hi}")
 
@@ -136,9 +139,14 @@ class SwingMeter:
         """The hidden payload error (m) after the frame of time ``t_s`` whose gust-force estimate is ``force_n``,
         on a payload of natural frequency ``omega_rad_s`` and stiffness ``stiffness_n_m``."""
         p = self.p
-        if not math.isfinite(force_n) or (self._end > self._start and not t_s > self._t[self._end - 1]):
+        if not (math.isfinite(force_n) and math.isfinite(t_s)) or (
+                self._end > self._start and not t_s > self._t[self._end - 1]):
             return self.error_m
-        if self._end == CAPACITY:  # compact: the window moves to the front
+        window_s = p.window_periods * 2.0 * math.pi / omega_rad_s
+        if self._end > self._start and t_s - self._t[self._end - 1] > window_s:  # a gap: the window is stale
+            self._start = self._end = 0
+        if self._end == CAPACITY:  # compact: the window moves to the front (its oldest dropped if it is full)
+            self._start = max(self._start, self._end - CAPACITY + 1)
             n = self._end - self._start
             self._t[:n] = self._t[self._start:self._end]
             self._y[:n] = self._y[self._start:self._end]
@@ -146,11 +154,10 @@ class SwingMeter:
         self._t[self._end] = t_s
         self._y[self._end] = force_n
         self._end += 1
-        window_s = p.window_periods * 2.0 * math.pi / omega_rad_s
         while self._t[self._start] < t_s - window_s:
             self._start += 1
         t = self._t[self._start:self._end]
-        if len(t) < p.min_samples or t_s - t[0] < 0.9 * window_s:
+        if len(t) < p.min_samples or (t_s - t[0] < 0.9 * window_s and len(t) < CAPACITY - 1):  # not yet full
             self.r2 = self.error_m = self.tone_n = 0.0
             return 0.0
         self.r2, a, b = fit_tone(t, self._y[self._start:self._end], omega_rad_s)

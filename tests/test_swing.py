@@ -68,6 +68,25 @@ def test_garbage_and_repeats_change_nothing() -> None:
     assert m.update(SETTLE_S - 1.0, 5.0, OMEGA_RAD_S, STIFFNESS_N_M) == before  # out of order
 
 
+def test_a_window_longer_than_the_buffer_keeps_its_newest_samples() -> None:
+    m = SwingMeter(SwingParams(window_periods=50.0))  # 54 s at 100 Hz: more samples than the buffer holds
+    t = np.arange(0.0, 100.0, PERIOD_S)
+    for tk in t:
+        m.update(float(tk), 0.9 * math.sin(OMEGA_RAD_S * tk), OMEGA_RAD_S, STIFFNESS_N_M)
+    assert len(t) >= 2 * 4096 and m.r2 > 0.99
+
+
+def test_a_bad_or_far_frame_time_does_not_stop_the_meter() -> None:
+    t = np.arange(0.0, SETTLE_S, PERIOD_S)
+    m = _meter(0.9 * np.sin(OMEGA_RAD_S * t))
+    m.update(math.nan, 1.0, OMEGA_RAD_S, STIFFNESS_N_M)
+    m.update(1e6, 1.0, OMEGA_RAD_S, STIFFNESS_N_M)  # a garbage stamp far ahead: the window starts again there
+    later = 1e6 + np.arange(PERIOD_S, SETTLE_S, PERIOD_S)
+    for tk in later:
+        m.update(float(tk), 0.9 * math.sin(OMEGA_RAD_S * tk), OMEGA_RAD_S, STIFFNESS_N_M)
+    assert m.r2 > 0.99 and m.error_m > 0.03
+
+
 def test_a_hidden_swing_fades_the_correction_within_a_second() -> None:
     p = SupervisorParams()
     sup = Supervisor(p)
@@ -79,8 +98,8 @@ def test_a_hidden_swing_fades_the_correction_within_a_second() -> None:
 def test_after_a_violent_gust_the_estimate_recovers_and_the_law_pumps_the_payload_less() -> None:
     """Case 1's gust x2.5 (seed 309): without the meter the fast filter's 5-8 cm error outlived the gust by 20 s
     and the law pumped the payload (acceleration 1.15x off); with it the calm filter takes over within seconds
-    of the gust's end, and the correction fades while the hidden error lasts (the payload still ends 1.06x off on
-    this seed, from the gust itself)."""
+    of the gust's end, and the correction fades while the estimate still carries the hidden error (the payload
+    still ends 1.06x off on this seed, from the gust itself)."""
     over = {"gust": {"scale": 2.5 * 1.5}}
     no_meter = {"supervisor": {"swing_ok_m": 100.0, "swing_bad_m": 200.0},
                 "kalman": {"swing_in_detector": False, "swing_resync_m": 100.0}}
