@@ -43,6 +43,7 @@ from labtools.faultmodel import FaultParams, LinkFault  # noqa: E402
 from labtools.starve import BusyLoad, Stopper  # noqa: E402
 from mission.fly import GROUND_HANDOVER_M, POLL_S, Flight, FlyError, FlySpec, LogTail, stop_process  # noqa: E402
 from mission.flyscore import COMPANION_LOG  # noqa: E402
+from mission.precompile import compile_kernels  # noqa: E402
 
 SCENARIO = "case1"
 LAWS = ("off", "improved")
@@ -130,17 +131,6 @@ def fly_one(spec: FlySpec, cond: str) -> dict[str, Any]:
     return rec
 
 
-def warm_up() -> None:
-    """Compile the numba kernels (or load their cache) before a real-time flight: a companion that compiles its
-    Kalman filter on its first mission frame misses heartbeats for seconds (as ``tests/conftest.py`` does)."""
-    from mission.simulate import RunSpec, run_one
-    from sitl.params import load_scenario
-    from sitl.sim import Vehicle
-
-    run_one(RunSpec(scenario=SCENARIO, law="improved", seed=0, scenario_overrides={"duration_s": 0.5}))
-    Vehicle(load_scenario(SCENARIO)).truth()
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--conditions", default="jitter,bursts,sigstop", help=f"comma-separated: {','.join(CONDITIONS)}")
@@ -159,7 +149,7 @@ def main() -> int:
     if bad:
         ap.error(f"unknown condition(s) {', '.join(bad)}; choose from {', '.join(CONDITIONS)}")
     seeds = [int(s) for s in a.seeds.split(",") if s]
-    warm_up()
+    compile_kernels()  # before a real-time flight: a companion compiling on its first frame misses heartbeats
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-supervisor-") as tmp:
         root = a.runs_dir or Path(tmp)

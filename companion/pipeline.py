@@ -187,7 +187,7 @@ class CompanionPipeline:
         model = getattr(self.estimator, "model", self.cfg.model)
         nis = self.estimate.nis if self.estimate is not None else math.nan
         swing_m = self.estimate.swing_m if self.estimate is not None else 0.0
-        sig = FrameSignals(sample_age_s(tel), nis, model_mismatch(self.identified, model), corr, swing_m)
+        sig = FrameSignals(sample_age_s(tel), nis, model_mismatch(self.identified, model), corr, swing_m=swing_m)
         w = self.supervisor.update(tel.t_s, arrival_s, lag_s, sig)
         ff = self.supervisor.feed_forward
         if (w >= 1.0 and ff >= 1.0) or self.law.name == "off":

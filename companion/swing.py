@@ -54,36 +54,6 @@ class SwingParams:
 
 
 @njit(cache=True)
-def _solve(a, b):  # noqa: ANN001, ANN202
-    """a x = b for a small dense system, by Gaussian elimination with partial pivoting (a, b overwritten);
-    x = 0 where a is singular."""
-    n = b.shape[0]
-    for c in range(n):
-        piv = c
-        for r in range(c + 1, n):
-            if abs(a[r, c]) > abs(a[piv, c]):
-                piv = r
-        if abs(a[piv, c]) < 1e-12:
-            return np.zeros(n)
-        if piv != c:
-            for k in range(n):
-                a[c, k], a[piv, k] = a[piv, k], a[c, k]
-            b[c], b[piv] = b[piv], b[c]
-        for r in range(c + 1, n):
-            f = a[r, c] / a[c, c]
-            for k in range(c, n):
-                a[r, k] -= f * a[c, k]
-            b[r] -= f * b[c]
-    x = np.zeros(n)
-    for r in range(n - 1, -1, -1):
-        acc = b[r]
-        for k in range(r + 1, n):
-            acc -= a[r, k] * x[k]
-        x[r] = acc / a[r, r]
-    return x
-
-
-@njit(cache=True)
 def fit_tone(t, y, omega):  # noqa: ANN001, ANN201
     """Least-squares fit of y(t) (s, N) by a sin(w dt) + b cos(w dt) + c + d dt, dt = t - t[-1]: returns
     (R^2 of the sinusoid about the line alone, a, b)."""
@@ -103,8 +73,10 @@ def fit_tone(t, y, omega):  # noqa: ANN001, ANN201
             for k in range(4):
                 g[j, k] += row[j] * row[k]
         yy += y[i] * y[i]
-    full = _solve(g.copy(), h.copy())
-    line = _solve(g[2:, 2:].copy(), h[2:].copy())
+    # the normal equations (4 x 4 and the line's 2 x 2) by LAPACK's least squares (numba's np.linalg), which
+    # also takes a singular window (a constant force) without failing
+    full = np.linalg.lstsq(g, h)[0]
+    line = np.linalg.lstsq(np.ascontiguousarray(g[2:, 2:]), np.ascontiguousarray(h[2:]))[0]
     res_full = yy - (full[0] * h[0] + full[1] * h[1] + full[2] * h[2] + full[3] * h[3])
     res_line = yy - (line[0] * h[2] + line[1] * h[3])
     r2 = 1.0 - res_full / res_line if res_line > 1e-12 * max(yy, 1e-300) else 0.0

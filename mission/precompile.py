@@ -20,16 +20,26 @@ WARM_DURATION_S = 2.0
 """Simulated seconds per flight: every kernel is called in the first frames."""
 
 
-def main() -> int:
-    """Fly the warm-up flights and say how long compiling took (CPU seconds)."""
+def compile_kernels() -> None:
+    """Reach every kernel once (compiled, or loaded from the cache): the warm-up flights, the swing meter's fit
+    and the truth record the SITL's MAVLink side reads. Also the tests' (``tests/conftest.py``) and the
+    real-time bench's warm-up."""
     from companion import swing
     from mission.simulate import RunSpec, run_one
+    from sitl.params import load_scenario
+    from sitl.sim import Vehicle
 
-    cpu0 = time.process_time()
     for sensors in WARM_SENSORS:
         run_one(RunSpec(WARM_SCENARIO, WARM_LAW, 0, sensors=sensors,
                         scenario_overrides={"duration_s": WARM_DURATION_S}))
     swing.warm_up()  # its window fills only after two payload periods
+    Vehicle(load_scenario(WARM_SCENARIO)).truth()
+
+
+def main() -> int:
+    """Compile the kernels and say how long it took (CPU seconds)."""
+    cpu0 = time.process_time()
+    compile_kernels()
     print(f"numba kernels compiled and cached ({time.process_time() - cpu0:.1f} s CPU)", file=sys.stderr)
     return 0
 

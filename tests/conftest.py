@@ -71,11 +71,8 @@ def start_sitl() -> Iterator[Callable[..., subprocess.Popen]]:
 def compiled_kernels() -> None:
     """Compile the numba kernels (or load them from their cache) once, here, before any test starts a SITL or
     companion process: in a fresh clone each of those would otherwise compile them itself (about 10 CPU
-    seconds) while the test waits for its first heartbeat. Flies half a second in-process (plant, wind,
-    autopilot, sensors, Kalman filter, log) and reads the truth the MAVLink side logs."""
-    from mission.simulate import RunSpec, run_one
-    from sitl.params import load_scenario
-    from sitl.sim import Vehicle
+    seconds) while the test waits for its first heartbeat (``make`` has compiled them at set-up; this loads
+    them, or compiles what a source edit since has invalidated)."""
+    from mission.precompile import compile_kernels
 
-    run_one(RunSpec(scenario="case1", law="improved", seed=0, scenario_overrides={"duration_s": 0.5}))
-    Vehicle(load_scenario("case1")).truth()
+    compile_kernels()
